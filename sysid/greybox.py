@@ -1,0 +1,560 @@
+"""Grey-box estimation of the physical parameters: prediction error on short windows.
+
+The robot is open-loop unstable and the data are closed-loop, so the model
+is never simulated over a long horizon. Each continuous segment is tiled into
+windows a few unstable time constants long (``exp(lambda_max * T) ~ growth``);
+every window gets its own free initial state ``[x, theta, v, omega]``, and
+the nonlinear model of :mod:`twsbr.plant` (actuator with dead zone, Lagrange
+dynamics with viscous and Coulomb friction, RK4 over each control tick with
+the logged, applied command held) predicts the window's measurements through
+the sensor model (:mod:`twsbr.sysid.measurements`). All windows share the
+physical parameters ``l, Jc, Ku, mu0, mu1, dead, coulomb`` and the sensor
+nuisance parameters (gyro bias, accelerometer offset, IMU height, filter
+weight).
+
+Why this is consistent in closed loop: the command is measured exactly and
+used as a known input; the prediction at tick k depends only on commands
+before k, which depend on measurement noise before k, so the residual at k
+(measurement noise) is uncorrelated with the prediction's sensitivity. A
+window short enough that the unstable mode grows only ``growth``-fold keeps
+the problem well conditioned, which long simulations of an unstable plant
+are not.
+
+The weighted least-squares problem is solved by Levenberg-Marquardt with the
+window states eliminated by Schur complement (cost linear in the number of
+windows); all windows and all finite-difference perturbations are simulated
+in one vectorized batch. Channel weights are re-estimated from the residuals
+(iteratively reweighted). Uncertainty: :mod:`twsbr.sysid.uncertainty`.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from twsbr.errors import IdentificationError
+from twsbr.plant.actuator import effective_pwm
+from twsbr.plant.dynamics import accelerations
+from twsbr.plant.linear import linearize
+from twsbr.plant.params import PARAM_UNITS, RobotParams
+from twsbr.sysid.initial import InitialEstimate
+from twsbr.sysid.measurements import Observations, SensorSetup, accel_tilt_model, reconstruct_states
+from twsbr.sysid.uncertainty import (
+    CovarianceResult,
+    ParameterEstimate,
+    parameter_estimates,
+    profiled_covariance,
+    profiled_normal_equations,
+)
+
+__all__ = [
+    "PHYSICAL",
+    "NUISANCE",
+    "Windows",
+    "make_windows",
+    "simulate_windows",
+    "GreyBoxResult",
+    "GreyBoxEstimator",
+]
+
+#: Physical parameters the grey-box fit can estimate.
+PHYSICAL = ("l", "Jc", "Ku", "mu0", "mu1", "dead", "coulomb")
+#: Sensor nuisance parameters.
+NUISANCE = ("gyro_bias", "accel_offset", "imu_height", "filter_weight")
+
+_TYPICAL = {"l": 0.02, "Jc": 8e-4, "Ku": 2.5e-3, "mu0": 0.1, "mu1": 0.01, "dead": 5.0, "coulomb": 2e-3,
+            "gyro_bias": 0.02, "accel_offset": 0.01, "imu_height": 0.05, "filter_weight": 0.02}
+_LOWER = {"l": 0.0, "Jc": 0.0, "Ku": 1e-7, "mu0": 0.0, "mu1": 0.0, "dead": 0.0, "coulomb": 0.0,
+          "gyro_bias": -np.inf, "accel_offset": -np.inf, "imu_height": -0.5, "filter_weight": 0.0}
+_UPPER = {"l": 1.0, "Jc": 1.0, "Ku": 1.0, "mu0": 100.0, "mu1": 10.0, "dead": 250.0, "coulomb": 10.0,
+          "gyro_bias": np.inf, "accel_offset": np.inf, "imu_height": 0.5, "filter_weight": 0.9999}
+_UNITS = dict(PARAM_UNITS, gyro_bias="rad/s", accel_offset="g", imu_height="m", filter_weight="-")
+_ZSCALE = np.array([0.01, 0.01, 0.1, 0.1])
+_CHANNEL_UNITS = {"gyro": "rad/s", "accel": "rad", "cf": "rad", "enc": "rad"}
+
+
+@dataclass(frozen=True)
+class Windows:
+    """Measurements tiled into fixed-length windows (padded and masked).
+
+    Attributes
+    ----------
+    U, Uprev : ndarray, shape (S, L)
+        Applied command at each tick, and the one before it [counts].
+    Y : dict of ndarray (S, L)
+        Measured channels (see :class:`twsbr.sysid.measurements.Observations`).
+    M : dict of ndarray (S, L)
+        1.0 where a channel's sample is used, 0.0 elsewhere.
+    cf_prev, omega_fw : ndarray (S, L) or None
+        Previous firmware tilt and the firmware's rate, for the ``cf`` channel.
+    start : ndarray of int (S, 2)
+        (observation index, row) of each window's first sample.
+    dt : float
+    """
+
+    U: np.ndarray
+    Uprev: np.ndarray
+    Y: dict
+    M: dict
+    cf_prev: np.ndarray | None
+    omega_fw: np.ndarray | None
+    start: np.ndarray
+    dt: float
+
+    @property
+    def shape(self) -> tuple:
+        return self.U.shape
+
+    @property
+    def channels(self) -> tuple:
+        return tuple(self.Y)
+
+
+def make_windows(obs_list, length: int) -> Windows:
+    """Tile each segment into windows of ``length`` samples (the remainder joins the last one)."""
+    if not obs_list:
+        raise IdentificationError("no usable segment")
+    channels = obs_list[0].channels
+    for o in obs_list:
+        if o.channels != channels:
+            raise IdentificationError("the logs carry different columns; identify them separately")
+    spans = []
+    for i, o in enumerate(obs_list):
+        n = o.n
+        if n < 4:
+            continue
+        starts = list(range(0, n, length))
+        if len(starts) > 1 and n - starts[-1] < length // 3:
+            starts.pop()
+        for j, s in enumerate(starts):
+            e = starts[j + 1] if j + 1 < len(starts) else n
+            spans.append((i, s, e))
+    if not spans:
+        raise IdentificationError("the segments are too short for the grey-box fit")
+    L = max(e - s for _, s, e in spans)
+    S = len(spans)
+    U = np.zeros((S, L))
+    Up = np.zeros((S, L))
+    Y = {c: np.zeros((S, L)) for c in channels}
+    M = {c: np.zeros((S, L)) for c in channels}
+    cf_prev = np.zeros((S, L)) if "cf" in channels else None
+    ofw = np.zeros((S, L)) if "cf" in channels else None
+    for k, (i, s, e) in enumerate(spans):
+        o = obs_list[i]
+        m = e - s
+        U[k, :m] = o.u[s:e]
+        Up[k, 0] = o.u[s - 1] if s > 0 else o.u_prev
+        Up[k, 1:m] = o.u[s:e - 1]
+        src = {"gyro": o.gyro, "accel": o.accel, "cf": o.theta_cf, "enc": o.alpha}
+        for c in channels:
+            Y[c][k, :m] = src[c][s:e]
+            M[c][k, :m] = 1.0
+        if cf_prev is not None:
+            cf_prev[k, 1:m] = o.theta_cf[s:e - 1]
+            ofw[k, :m] = o.omega_fw[s:e]
+            if s > 0:
+                cf_prev[k, 0] = o.theta_cf[s - 1]
+            else:
+                M["cf"][k, 0] = 0.0
+        if s == 0 and "accel" in channels:
+            M["accel"][k, 0] = 0.0  # the command before the segment is not known
+    return Windows(U=U, Uprev=Up, Y=Y, M=M, cf_prev=cf_prev, omega_fw=ofw,
+                   start=np.array([(i, s) for i, s, _ in spans], dtype=np.int64), dt=obs_list[0].dt)
+
+
+def simulate_windows(win: Windows, P: dict, z: np.ndarray, known: RobotParams, *, accel_lag: int = 1,
+                     substeps: int = 1, states: bool = False):
+    """Predict every window's measurements for a batch of parameter sets.
+
+    Parameters
+    ----------
+    win : Windows
+    P : dict
+        Parameter values (``PHYSICAL`` and ``NUISANCE`` names), floats or
+        arrays of shape (1, B) or (S, B).
+    z : ndarray, shape (S, B, 4)
+        Initial states ``[x, theta, v, omega]`` of each window and batch member.
+    known : RobotParams
+        The known masses, radius and gravity.
+    accel_lag : int
+        See :class:`twsbr.sysid.measurements.SensorSetup`.
+    substeps : int
+        RK4 steps per control tick.
+    states : bool
+        Also return the simulated states (S, B, L, 4).
+
+    Returns
+    -------
+    dict of ndarray (S, B, L)
+        Predicted channels.
+    """
+    S, L = win.U.shape
+    dt = win.dt
+    pd_ = {"m": known.m, "M": known.M, "R": known.R, "Jw": known.Jw, "g": known.g,
+           "l": P["l"], "Jc": P["Jc"], "mu0": P["mu0"], "mu1": P["mu1"], "coulomb": P["coulomb"]}
+    Ku, dead = P["Ku"], P["dead"]
+    R, g = known.R, known.g
+    chans = win.channels
+    B = z.shape[1]
+    out = {c: np.empty((S, B, L)) for c in chans}
+    traj = np.empty((S, B, L, 4)) if states else None
+    x, th, v, w = (z[..., i].copy() for i in range(4))
+    h = dt / substeps
+    need_acc = "accel" in chans or "cf" in chans
+    with np.errstate(over="ignore", invalid="ignore"):
+        for j in range(L):
+            if states:
+                traj[:, :, j] = np.stack([x, th, v, w], axis=-1)
+            if "gyro" in chans:
+                out["gyro"][:, :, j] = w + P["gyro_bias"]
+            if "enc" in chans:
+                out["enc"][:, :, j] = x / R - th
+            tau = Ku * effective_pwm(win.U[:, j:j + 1], dead)
+            vd1, wd1 = accelerations(th, v, w, tau, pd_)
+            if need_acc:
+                if accel_lag:
+                    tau_p = Ku * effective_pwm(win.Uprev[:, j:j + 1], dead)
+                    vda, wda = accelerations(th, v, w, tau_p, pd_)
+                else:
+                    vda, wda = vd1, wd1
+                tilt = accel_tilt_model(th, w, vda, wda, imu_height=P["imu_height"],
+                                        accel_offset=P["accel_offset"], g=g)
+                if "accel" in chans:
+                    out["accel"][:, :, j] = tilt
+                if "cf" in chans:
+                    a = P["filter_weight"]
+                    out["cf"][:, :, j] = a * (win.cf_prev[:, j:j + 1] + win.omega_fw[:, j:j + 1] * dt) + (1 - a) * tilt
+            for sub in range(substeps):
+                if sub:
+                    vd1, wd1 = accelerations(th, v, w, tau, pd_)
+                k1 = (v, w, vd1, wd1)
+                t2 = th + 0.5 * h * w
+                v2, w2 = v + 0.5 * h * vd1, w + 0.5 * h * wd1
+                a2, b2 = accelerations(t2, v2, w2, tau, pd_)
+                t3 = th + 0.5 * h * w2
+                v3, w3 = v + 0.5 * h * a2, w + 0.5 * h * b2
+                a3, b3 = accelerations(t3, v3, w3, tau, pd_)
+                t4 = th + h * w3
+                v4, w4 = v + h * a3, w + h * b3
+                a4, b4 = accelerations(t4, v4, w4, tau, pd_)
+                x = x + h / 6 * (k1[0] + 2 * v2 + 2 * v3 + v4)
+                th = th + h / 6 * (k1[1] + 2 * w2 + 2 * w3 + w4)
+                v = v + h / 6 * (vd1 + 2 * a2 + 2 * a3 + a4)
+                w = w + h / 6 * (wd1 + 2 * b2 + 2 * b3 + b4)
+    if states:
+        return out, traj
+    return out
+
+
+@dataclass(frozen=True)
+class GreyBoxResult:
+    """Result of :class:`GreyBoxEstimator`.
+
+    Attributes
+    ----------
+    params : RobotParams
+        The full robot: known values plus the estimates.
+    estimates : dict of ParameterEstimate
+        Every estimated parameter (physical and nuisance) with its uncertainty.
+    fixed : dict
+        Parameters held at given values (not estimated).
+    covariance : CovarianceResult
+    sigma : dict
+        Residual standard deviation of each channel (its unit in ``channel_units``).
+    window : float
+        Window length [s].
+    windows : int
+        Number of windows.
+    iterations : int
+    converged : bool
+    cost : float
+        Final weighted cost (sum of squared normalized residuals).
+    seconds : float
+        Wall time of the fit [s].
+    setup : SensorSetup
+        Sensor settings with the estimated nuisance values filled in.
+    residuals : dict of ndarray (S, L)
+        Final unweighted residuals (masked samples are NaN); not serialized.
+    """
+
+    params: RobotParams
+    estimates: dict
+    fixed: dict
+    covariance: CovarianceResult
+    sigma: dict
+    window: float
+    windows: int
+    iterations: int
+    converged: bool
+    cost: float
+    seconds: float
+    setup: SensorSetup
+    residuals: dict = field(default_factory=dict, repr=False, compare=False)
+
+    @property
+    def nuisance(self) -> dict:
+        """Estimated or fixed nuisance values by name."""
+        out = {k: v.value for k, v in self.estimates.items() if k in NUISANCE}
+        out.update({k: v for k, v in self.fixed.items() if k in NUISANCE})
+        return out
+
+    def to_dict(self) -> dict:
+        return {
+            "params": self.params.to_dict(),
+            "estimates": {k: v.to_dict() for k, v in self.estimates.items()},
+            "fixed": dict(self.fixed),
+            "covariance": self.covariance.to_dict(),
+            "sigma": dict(self.sigma),
+            "channel_units": {k: _CHANNEL_UNITS[k] for k in self.sigma},
+            "window": self.window,
+            "windows": self.windows,
+            "iterations": self.iterations,
+            "converged": self.converged,
+            "cost": self.cost,
+            "seconds": self.seconds,
+            "setup": self.setup.to_dict(),
+        }
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "GreyBoxResult":
+        return cls(params=RobotParams.from_dict(d["params"]),
+                   estimates={k: ParameterEstimate.from_dict(v) for k, v in d["estimates"].items()},
+                   fixed=dict(d.get("fixed", {})), covariance=CovarianceResult.from_dict(d["covariance"]),
+                   sigma=dict(d["sigma"]), window=float(d["window"]), windows=int(d["windows"]),
+                   iterations=int(d["iterations"]), converged=bool(d["converged"]), cost=float(d["cost"]),
+                   seconds=float(d["seconds"]), setup=SensorSetup.from_dict(d["setup"]))
+
+
+class GreyBoxEstimator:
+    """Windowed prediction-error estimator of the nonlinear robot model.
+
+    Parameters
+    ----------
+    known : RobotParams
+        Known ``m, M, R, Jw, g``; also the values of parameters in ``fixed``.
+    setup : SensorSetup
+        Sensor knowledge (a known ``imu_height`` or ``filter_weight`` is not estimated).
+    fixed : sequence of str
+        Physical or nuisance parameters held at their given values.
+    window : float, optional
+        Window length [s]; default from the initial estimate's unstable pole and ``growth``.
+    growth : float
+        Growth of the unstable mode over one window when ``window`` is not given.
+    max_iter : int
+        Levenberg-Marquardt iterations per reweighting pass.
+    reweight : int
+        Passes of channel-weight re-estimation.
+    substeps : int
+        RK4 steps per tick.
+    rel_tol : float
+        Relative standard error above which a parameter is flagged not identifiable.
+    """
+
+    def __init__(self, known: RobotParams, *, setup: SensorSetup | None = None, fixed=(), window=None,
+                 growth: float = 10.0, max_iter: int = 30, reweight: int = 2, substeps: int = 1,
+                 rel_tol: float = 0.25):
+        self.known = known
+        self.setup = setup or SensorSetup()
+        self.fixed = tuple(fixed)
+        self.window = window
+        self.growth = growth
+        self.max_iter = max_iter
+        self.reweight = reweight
+        self.substeps = substeps
+        self.rel_tol = rel_tol
+
+    # -- set-up -------------------------------------------------------------
+    def _free_names(self, channels) -> list:
+        names = [p for p in PHYSICAL if p not in self.fixed]
+        names.append("gyro_bias")
+        if "accel" in channels or "cf" in channels:
+            names.append("accel_offset")
+            if self.setup.imu_height is None and "imu_height" not in self.fixed:
+                names.append("imu_height")
+        if "cf" in channels and self.setup.filter_weight is None and "filter_weight" not in self.fixed:
+            names.append("filter_weight")
+        return [n for n in names if n not in self.fixed]
+
+    def _window_length(self, params: dict, dt: float) -> int:
+        if self.window is not None:
+            return max(int(round(self.window / dt)), 8)
+        try:
+            rp = self.known.replace(**{k: max(v, 0.0) for k, v in params.items() if k in PHYSICAL})
+            lam = float(np.max(np.real(linearize(rp, rate=1.0 / dt).poles)))
+        except Exception:  # noqa: BLE001 - a bad initial estimate only changes the window length
+            lam = 8.0
+        lam = min(max(lam, 2.0), 40.0)
+        return int(np.clip(round(math.log(self.growth) / lam / dt), 16, 200))
+
+    # -- core ---------------------------------------------------------------
+    def _predict(self, win, names, theta, z, base, batch_params=None):
+        P = dict(base)
+        if batch_params is None:
+            for n, v in zip(names, theta):
+                P[n] = float(v)
+        else:
+            P.update(batch_params)
+        return simulate_windows(win, P, z, self.known, accel_lag=self.setup.accel_lag, substeps=self.substeps)
+
+    def _residuals(self, win, pred, wts, b=0):
+        S, L = win.U.shape
+        rs = []
+        for c in win.channels:
+            e = (win.Y[c] - pred[c][:, b, :]) * wts[c]
+            e = np.where(win.M[c] > 0, e, 0.0)
+            rs.append(e)
+        r = np.stack(rs, axis=-1).reshape(S, -1)
+        return np.nan_to_num(r, nan=1e6, posinf=1e6, neginf=-1e6)
+
+    def _jacobian(self, win, names, theta, z, base, wts):
+        S, L = win.U.shape
+        Pn = len(names)
+        B = 1 + Pn + 4
+        hp = np.array([1e-6 * max(abs(t), _TYPICAL[n]) for n, t in zip(names, theta)])
+        bp = {}
+        for i, n in enumerate(names):
+            col = np.full((1, B), float(theta[i]))
+            col[0, 1 + i] += hp[i]
+            bp[n] = col
+        zz = np.repeat(z[:, None, :], B, axis=1)
+        hz = 1e-6 * _ZSCALE
+        for k in range(4):
+            zz[:, 1 + Pn + k, k] += hz[k]
+        P = dict(base)
+        P.update(bp)
+        pred = simulate_windows(win, P, zz, self.known, accel_lag=self.setup.accel_lag, substeps=self.substeps)
+        chans = win.channels
+        W = np.stack([np.where(win.M[c] > 0, wts[c], 0.0) for c in chans], axis=-1)  # (S, L, C)
+        Yh = np.stack([pred[c] for c in chans], axis=-1)  # (S, B, L, C)
+        Yh = np.nan_to_num(Yh, nan=0.0, posinf=0.0, neginf=0.0)
+        D = (Yh[:, 1:] - Yh[:, :1]) * W[:, None]
+        Jp = (D[:, :Pn] / hp[None, :, None, None]).reshape(S, Pn, -1).transpose(0, 2, 1)
+        Jz = (D[:, Pn:] / hz[None, :, None, None]).reshape(S, 4, -1).transpose(0, 2, 1)
+        Y = np.stack([win.Y[c] for c in chans], axis=-1)
+        r = np.where(W > 0, (Y - Yh[:, 0]) * W, 0.0).reshape(S, -1)
+        return Jp, Jz, r
+
+    def _lm(self, win, names, theta, z, base, wts, *, max_iter, fit_params=True):
+        lo = np.array([_LOWER[n] for n in names])
+        hi = np.array([_UPPER[n] for n in names])
+        lam = 1e-3
+        r = self._residuals(win, self._predict(win, names, theta, z[:, None, :], base), wts)
+        cost = float(np.sum(r * r))
+        it, converged = 0, False
+        small = 0
+        for it in range(1, max_iter + 1):
+            Jp, Jz, r = self._jacobian(win, names, theta, z, base, wts)
+            if not fit_params:
+                Jp = Jp[:, :, :0]
+            improved = False
+            for _ in range(8):
+                at_lo = theta <= lo + 1e-15
+                at_hi = theta >= hi - 1e-15
+                active = None
+                dp, dz, _, _ = profiled_normal_equations(Jp, Jz, r, damping=lam)
+                if fit_params:
+                    push = (at_lo & (dp < 0)) | (at_hi & (dp > 0))
+                    if push.any():
+                        active = push
+                        dp, dz, _, _ = profiled_normal_equations(Jp, Jz, r, damping=lam, active=active)
+                    t_new = np.clip(theta + dp, lo, hi)
+                else:
+                    t_new = theta
+                z_new = z + dz
+                r_new = self._residuals(win, self._predict(win, names, t_new, z_new[:, None, :], base), wts)
+                c_new = float(np.sum(r_new * r_new))
+                if np.isfinite(c_new) and c_new < cost:
+                    rel = (cost - c_new) / max(cost, 1e-300)
+                    theta, z, cost, r = t_new, z_new, c_new, r_new
+                    lam = max(lam / 3.0, 1e-9)
+                    improved = True
+                    break
+                lam *= 6.0
+            if not improved:
+                converged = True
+                break
+            small = small + 1 if rel < 1e-7 else 0
+            if small >= 2:
+                converged = True
+                break
+        return theta, z, cost, it, converged
+
+    # -- public -------------------------------------------------------------
+    def fit(self, obs_list, initial: InitialEstimate, *, nuisance: dict | None = None) -> GreyBoxResult:
+        """Estimate the parameters from segments' observations.
+
+        Parameters
+        ----------
+        obs_list : list of Observations
+        initial : InitialEstimate
+            Starting values (and the reconstructed states for the windows' initial states).
+        nuisance : dict, optional
+            Starting values of the nuisance parameters.
+        """
+        t_start = time.perf_counter()
+        nuisance = dict(nuisance or {})
+        channels = obs_list[0].channels
+        names = self._free_names(channels)
+        base = {n: float(getattr(self.known, n)) for n in PHYSICAL}
+        base.update({k: float(v) for k, v in initial.params.items() if k in PHYSICAL})
+        base.setdefault("gyro_bias", 0.0)
+        base["gyro_bias"] = float(nuisance.get("gyro_bias", 0.0))
+        base["accel_offset"] = float(nuisance.get("accel_offset", 0.0))
+        base["imu_height"] = float(self.setup.imu_height if self.setup.imu_height is not None
+                                   else nuisance.get("imu_height", self.setup.imu_height_guess))
+        base["filter_weight"] = float(self.setup.filter_weight if self.setup.filter_weight is not None
+                                      else nuisance.get("filter_weight", self.setup.filter_weight_guess))
+        for n in self.fixed:
+            if n in PHYSICAL:
+                base[n] = float(getattr(self.known, n))
+        dt = obs_list[0].dt
+        L = self._window_length(base, dt)
+        win = make_windows(obs_list, L)
+        S = win.U.shape[0]
+        # Initial window states from the reconstructed states.
+        z = np.empty((S, 4))
+        for k, (i, s) in enumerate(win.start):
+            st = initial.states[i]
+            z[k] = (st["x"][s], st["theta"][s], st["v"][s], st["omega"][s])
+        theta = np.array([base[n] for n in names], dtype=float)
+        # Channel weights from nominal sensor noise, then from the residuals.
+        wts = {"gyro": 1.0 / 2e-3, "accel": 1.0 / 5e-3, "cf": 1.0 / 2e-4, "enc": 1.0 / 3e-3}
+        wts = {c: wts[c] for c in channels}
+        theta, z, cost, _, _ = self._lm(win, names, theta, z, base, wts, max_iter=4, fit_params=False)
+        iters, converged = 0, False
+        for _ in range(self.reweight + 1):
+            pred = self._predict(win, names, theta, z[:, None, :], base)
+            for c in channels:
+                e = (win.Y[c] - pred[c][:, 0, :])[win.M[c] > 0]
+                sd = float(np.sqrt(np.mean(e * e))) if e.size else 1.0
+                wts[c] = 1.0 / max(sd, 1e-9)
+            theta, z, cost, it, converged = self._lm(win, names, theta, z, base, wts, max_iter=self.max_iter)
+            iters += it
+        Jp, Jz, r = self._jacobian(win, names, theta, z, base, wts)
+        cov = profiled_covariance(Jp, Jz, r, names)
+        values = dict(zip(names, theta.tolist()))
+        abs_tol = {"dead": 1.0, "coulomb": max(values.get("Ku", base["Ku"]), 1e-7) * 1.0,
+                   "gyro_bias": 1e-3, "accel_offset": 2e-3, "imu_height": 0.01, "filter_weight": 0.005}
+        est = parameter_estimates(values, cov, lower=_LOWER, upper=_UPPER, units=_UNITS, rel_tol=self.rel_tol,
+                                  abs_tol=abs_tol)
+        full = {n: base[n] for n in PHYSICAL}
+        full.update({k: v for k, v in values.items() if k in PHYSICAL})
+        params = self.known.replace(**full)
+        pred = self._predict(win, names, theta, z[:, None, :], base)
+        resid = {c: np.where(win.M[c] > 0, win.Y[c] - pred[c][:, 0, :], np.nan) for c in channels}
+        sigma = {c: float(1.0 / wts[c]) for c in channels}
+        fixed = {n: base[n] for n in list(PHYSICAL) + list(NUISANCE) if n not in names
+                 and (n in PHYSICAL or n in ("imu_height", "filter_weight"))}
+        nus = {k: v for k, v in values.items() if k in NUISANCE}
+        setup = SensorSetup(counts_per_rev=self.setup.counts_per_rev,
+                            imu_height=nus.get("imu_height", base["imu_height"]),
+                            imu_height_guess=self.setup.imu_height_guess,
+                            filter_weight=nus.get("filter_weight", base["filter_weight"]) if "cf" in channels
+                            else self.setup.filter_weight,
+                            filter_weight_guess=self.setup.filter_weight_guess, accel_lag=self.setup.accel_lag)
+        return GreyBoxResult(params=params, estimates=est, fixed=fixed, covariance=cov, sigma=sigma,
+                             window=L * dt, windows=S, iterations=iters, converged=converged, cost=cost,
+                             seconds=time.perf_counter() - t_start, setup=setup, residuals=resid)
