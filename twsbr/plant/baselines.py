@@ -193,6 +193,13 @@ def lqr_gain(params: RobotParams, *, q=(4.0, 400.0, 4.0, 1.0), r: float = 1e-4, 
     return K.ravel()
 
 
+def _deadband(u: np.ndarray, comp: float) -> np.ndarray:
+    """Dead-zone compensation: ``u + comp sign(u)`` (the motors start to turn at ``dead`` counts)."""
+    if comp > 0:
+        u += comp * np.sign(u)
+    return u
+
+
 class _SpeedFilter:
     """First-order low-pass of the encoder speed (its quantization is 0.056 m/s per count per tick)."""
 
@@ -220,19 +227,27 @@ class LQR(Controller, _SpeedFilter):
         Gains [counts per m, per rad, per m/s, per rad/s].
     speed_tau : float
         Time constant of the speed low-pass [s] (0: none).
+    deadband : float
+        Dead-zone compensation [counts]: ``u + deadband sign(u)`` (0: none).
     """
 
-    def __init__(self, K, *, speed_tau: float = 0.02):
+    def __init__(self, K, *, speed_tau: float = 0.02, deadband: float = 0.0):
         self.K = np.asarray(K, dtype=float)
         if self.K.shape[-1:] != (4,) or self.K.ndim > 2 or not np.all(np.isfinite(self.K)):
             raise ParameterError(f"LQR gain must have shape (4,) or (B, 4), got {self.K.shape}")
         self.speed_tau = float(speed_tau)
+        self.deadband = float(deadband)
 
     @classmethod
     def design(cls, params: RobotParams | None = None, *, q=(4.0, 400.0, 4.0, 1.0), r: float = 1e-4,
-               rate: float = 200.0, speed_tau: float = 0.02) -> "LQR":
-        """The LQR of :func:`lqr_gain` for ``params`` (default robot)."""
-        return cls(lqr_gain(params or RobotParams(), q=q, r=r, rate=rate), speed_tau=speed_tau)
+               rate: float = 200.0, speed_tau: float = 0.02, deadband: float | None = None) -> "LQR":
+        """The LQR of :func:`lqr_gain` for ``params`` (default robot).
+
+        ``deadband`` defaults to the robot's dead zone ``params.dead``.
+        """
+        params = params or RobotParams()
+        return cls(lqr_gain(params, q=q, r=r, rate=rate), speed_tau=speed_tau,
+                   deadband=params.dead if deadband is None else deadband)
 
     def reset(self, batch: int) -> None:
         if self.K.ndim == 2 and self.K.shape[0] not in (1, batch):
@@ -248,7 +263,8 @@ class LQR(Controller, _SpeedFilter):
         u += kt * meas.theta
         u += kv * v
         u += kw * meas.omega
-        return -u
+        np.negative(u, out=u)
+        return _deadband(u, self.deadband)
 
 
 class PDWheel(Controller, _SpeedFilter):
@@ -277,11 +293,16 @@ class PDWheel(Controller, _SpeedFilter):
         Position gain [counts/m].
     speed_tau : float
         Time constant of the speed low-pass [s].
+    deadband : float
+        Dead-zone compensation [counts], ``u + deadband sign(u)``; the default
+        6 is below the default dead zone (8) so that robots with a smaller
+        one do not chatter.
     """
 
-    def __init__(self, kp=900.0, kd=45.0, kv=400.0, kx=60.0, *, speed_tau: float = 0.02):
+    def __init__(self, kp=900.0, kd=45.0, kv=400.0, kx=60.0, *, speed_tau: float = 0.02, deadband: float = 6.0):
         self.kp, self.kd, self.kv, self.kx = (_gain(kp, "kp"), _gain(kd, "kd"), _gain(kv, "kv"), _gain(kx, "kx"))
         self.speed_tau = float(speed_tau)
+        self.deadband = float(deadband)
 
     def reset(self, batch: int) -> None:
         for name in ("kp", "kd", "kv", "kx"):
@@ -294,7 +315,7 @@ class PDWheel(Controller, _SpeedFilter):
         u += self.kd * meas.omega
         u += self.kv * v
         u += self.kx * meas.x
-        return u
+        return _deadband(u, self.deadband)
 
 
 #: Names accepted by :func:`make_baseline` (and ``twsbr simulate --controller``).

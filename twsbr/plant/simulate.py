@@ -32,7 +32,8 @@ The firmware-side measurements are::
 
 (``enc`` is the encoder count, zero with the wheel and chassis aligned at
 x = 0; ``bias_cal`` is the mean of ``calib_samples`` raw gyro readings taken
-at rest before the run; the filter starts from the first accelerometer tilt.)
+at rest before the run; the filter starts from the accelerometer tilt of the
+robot held still at its initial tilt, i.e. before it is released.)
 
 Two interfaces share one engine:
 
@@ -467,6 +468,18 @@ class Simulator:
         eff *= self.Ku
         return eff
 
+    def _static_tilt(self) -> np.ndarray:
+        """Accelerometer tilt of the robots held still at their current tilt (noise-free, with offsets).
+
+        The firmware starts its filter from the accelerometer while the robot
+        is held before the run, so this is the filter's initial state.
+        """
+        th = self.Y[1]
+        gs = self.g * self.acc_scale
+        ay = np.clip(np.rint(gs * np.sin(th) + self._acc_off_lsb), -32768, 32767)
+        az = np.clip(np.rint(gs * np.cos(th)), -32768, 32767)
+        return np.arctan2(ay, az)
+
     # -- one tick -------------------------------------------------------------
     def measure(self) -> Measurements:
         """Sample the sensors at the current tick (cached until :meth:`advance`).
@@ -547,12 +560,11 @@ class Simulator:
         omega_m = gx - self.gyro_cal_lsb
         omega_m *= 1.0 / GYRO_LSB_PER_RAD_S
         if self._theta_e is None:
-            theta_e = theta_acc
-        else:
-            theta_e = omega_m * self.dt
-            theta_e += self._theta_e
-            theta_e *= self.fw
-            theta_e += (1.0 - self.fw) * theta_acc
+            self._theta_e = self._static_tilt()
+        theta_e = omega_m * self.dt
+        theta_e += self._theta_e
+        theta_e *= self.fw
+        theta_e += (1.0 - self.fw) * theta_acc
         alpha = Y[0] * self.invR
         alpha -= th
         alpha *= self.rad_to_enc
