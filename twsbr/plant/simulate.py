@@ -340,24 +340,28 @@ class Simulator:
         self._noise_pos = _NOISE_BLOCK  # forces a refill at the first tick
 
     def _refill_noise(self) -> None:
+        """Draw the next block of noise: per robot contiguous, then one transpose to (tick, channel, B)."""
         cfg = self.sensors
         n = len(self._uniq_seeds)
-        main = np.empty((_NOISE_BLOCK, 3, n))
+        blk = np.empty((n, _NOISE_BLOCK * 3))
         for j, rng in enumerate(self._rng_main):
-            main[:, :, j] = rng.standard_normal((_NOISE_BLOCK, 3))
-        main[:, 0:2] *= cfg.accel_noise * ACCEL_LSB_PER_G
-        main[:, 2] *= cfg.gyro_noise * GYRO_LSB_PER_DPS
+            rng.standard_normal(out=blk[j])
+        main = blk.reshape(n, _NOISE_BLOCK, 3).transpose(1, 2, 0)
         if n != self.batch:
             main = main[:, :, self._seed_index]
+        main = np.ascontiguousarray(main)
+        main[:, 0:2] *= cfg.accel_noise * ACCEL_LSB_PER_G
+        main[:, 2] *= cfg.gyro_noise * GYRO_LSB_PER_DPS
         self._noise_main = main
         if self.full_raw:
-            aux = np.empty((_NOISE_BLOCK, 3, n))
             for j, rng in enumerate(self._rng_aux):
-                aux[:, :, j] = rng.standard_normal((_NOISE_BLOCK, 3))
-            aux[:, 0] *= cfg.accel_noise * ACCEL_LSB_PER_G
-            aux[:, 1:] *= cfg.gyro_noise * GYRO_LSB_PER_DPS
+                rng.standard_normal(out=blk[j])
+            aux = blk.reshape(n, _NOISE_BLOCK, 3).transpose(1, 2, 0)
             if n != self.batch:
                 aux = aux[:, :, self._seed_index]
+            aux = np.ascontiguousarray(aux)
+            aux[:, 0] *= cfg.accel_noise * ACCEL_LSB_PER_G
+            aux[:, 1:] *= cfg.gyro_noise * GYRO_LSB_PER_DPS
             self._noise_aux = aux
         self._noise_pos = 0
 
@@ -519,7 +523,7 @@ class Simulator:
         fz += w2 * c
         fz *= -self.h
         fz += self.g
-        if self._noise_pos >= _NOISE_BLOCK:
+        if self._noisy and self._noise_pos >= _NOISE_BLOCK:
             self._refill_noise()
         noise = self._noise_main[self._noise_pos] if self._noisy else None
         acc = np.empty((3, B), dtype=np.int64)
