@@ -164,16 +164,14 @@ class SerialReader(threading.Thread):
         put = self.out.put
         try:
             while not self._stop_event.is_set():
+                # Block until 4 KiB or the port's timeout: few, large reads (CPU), bounded latency.
                 waiting = port.in_waiting
-                data = port.read(waiting if waiting > 0 else 1)
+                data = port.read(waiting if waiting > 4096 else 4096)
                 if not data:
                     continue
                 frames = feed(data)
                 if frames:
                     put((time.time_ns(), frames))
-                if len(data) < 512:
-                    # Let bytes accumulate: fewer, larger reads at high rates cost less CPU.
-                    time.sleep(0.002)
         except (serial.SerialException, OSError, TypeError, AttributeError) as exc:
             # TypeError/AttributeError: pyserial after the fd was closed under it.
             if not self._stop_event.is_set():
@@ -269,7 +267,7 @@ class Logger:
         next_request = t0 + self.boot_wait
         while True:
             try:
-                data = self.port.read(self.port.in_waiting or 1)
+                data = self.port.read(4096)
             except (serial.SerialException, OSError) as exc:
                 raise DeviceError(f"{self.port_name}: read failed while waiting for HELLO ({exc})") from None
             for frame in deframer.feed(data) if data else ():
@@ -389,9 +387,9 @@ class Logger:
                                     self.writer.write_event({"kind": "gap", "source": "host", "boot": boot,
                                                              "seq": fr.seq, "count": d - 1}, log_time=host_ns)
                             last_seq = fr.seq
-                            off = host_ns - dev_us * 1000
-                            if offset is None or off < offset:
-                                offset = off
+                            if offset is None:
+                                # Anchor the device clock to the host clock at the first frame of each boot.
+                                offset = host_ns - dev_us * 1000
                             if first_dev is None:
                                 first_dev = dev_us
                             if self.duration is not None and \
@@ -487,5 +485,5 @@ class Logger:
         elif hello is None and self.restart_on_reset:
             self._configure(self.hello, boot=boot + 1, log_time=host_ns)
         if first_dev is not None:
-            streamed_us += dev_now - first_dev
+            streamed_us += dev_now - first_dev + 1_000_000 / max(self.hello.loop_hz, 1)  # + the last frame's period
         return boot + 1, None, None, 0, streamed_us, None

@@ -194,10 +194,16 @@ def _load_mcap(path: Path) -> pd.DataFrame:
     stops = np.concatenate((breaks, [n]))
     t0_ns = int(pub_ns[0])
     reset_times = []
+    period = 1.0 / max(cal.loop_hz, 1.0)
     for a, b in zip(starts.tolist(), stops.tolist()):
         tu = col["t_us"][a:b]
         unwrapped = tu + 2**32 * np.concatenate(([0], np.cumsum(np.diff(tu) < -(2**31))))
-        t[a:b] = (int(pub_ns[a]) - t0_ns) * 1e-9 + (unwrapped - unwrapped[0]) * 1e-6
+        start = (int(pub_ns[a]) - t0_ns) * 1e-9
+        if a > 0:
+            # A device faster than real time (the simulator) can start its next boot "before" the
+            # previous one ended on the host clock: keep one monotonic time axis.
+            start = max(start, float(t[a - 1]) + period)
+        t[a:b] = start + (unwrapped - unwrapped[0]) * 1e-6
         if a > 0:
             reset_times.append(float(t[a]))
     theta = col["theta_e4"] * cal.theta_lsb

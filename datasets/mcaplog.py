@@ -15,7 +15,10 @@ schema encoding ``jsonschema``, so Foxglove and PlotJuggler open it as is):
   ``twsbr.session`` and, when the run ends, ``twsbr.summary``.
 
 ``log_time`` is the host receive time, ``publish_time`` the device time
-mapped to the host clock (ns since the Unix epoch). Chunks hold at most
+mapped to the host clock (ns since the Unix epoch): device time plus a
+fixed offset taken at the first TELEMETRY frame of each boot, so it keeps
+the device's exact sample spacing (a ceramic-resonator UNO drifts up to
+~0.5 % against the host). Chunks hold at most
 256 KiB and are flushed to the OS at least every second, so a killed logger
 loses at most the last second; :func:`recover_mcap` rewrites the rest into
 a complete file.

@@ -200,6 +200,8 @@ class SimulatedDevice:
         self.sent_count = 0
         self.corrupted: list[tuple[int, int, int]] = []  # (boot, seq, byte index in frame)
         self.dropped: list[tuple[int, int]] = []
+        #: With ``record``: every frame sent, as (type, boot, seq or -1, length, corrupted byte positions).
+        self.transmissions: list[tuple] = []
         self.resets = 0
         self.commands: list[str] = []
         self.bytes_out = 0
@@ -387,20 +389,24 @@ class SimulatedDevice:
         def send(frame) -> bool:
             nonlocal next_corrupt
             data = encode_frame(frame)
+            hits = ()
             if next_corrupt >= 0:
                 if next_corrupt < len(data):
                     buf = bytearray(data)
+                    pos = []
                     while 0 <= next_corrupt < len(buf):
                         buf[next_corrupt] ^= int(rng.integers(1, 256))
-                        if isinstance(frame, Telemetry):
-                            self.corrupted.append((boot, frame.seq, next_corrupt))
-                        else:
-                            self.corrupted.append((boot, -1, next_corrupt))
+                        pos.append(next_corrupt)
+                        self.corrupted.append((boot, frame.seq if isinstance(frame, Telemetry) else -1,
+                                               next_corrupt))
                         next_corrupt += int(rng.geometric(corrupt_p))
                     next_corrupt -= len(buf)
                     data = bytes(buf)
+                    hits = tuple(pos)
                 else:
                     next_corrupt -= len(data)
+            if self.record:
+                self.transmissions.append((frame.TYPE, boot, getattr(frame, "seq", -1), len(data), hits))
             return self._write(data)
 
         def boot_hello():
