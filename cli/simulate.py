@@ -27,7 +27,7 @@ INTERPRETATION = {
                "tilt in degrees, output PWM counts",
     "lqr": "discrete LQR on the linear model, Bryson weights (0.5 m, 0.05 rad, 0.5 m/s, 1 rad/s, 100 counts), "
            "state from the firmware's measurements, dead-zone compensation",
-    "pd": "PD on tilt with wheel-speed and position paths (kp=900/rad, kd=45/(rad/s), kv=400/(m/s), kx=60/m), "
+    "pd": "PD on tilt with wheel-speed and position paths (kp=1300/rad, kd=45/(rad/s), kv=800/(m/s), kx=150/m), "
           "the identification experiments' stabilising controller",
 }
 

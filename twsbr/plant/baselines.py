@@ -299,7 +299,7 @@ class PDWheel(Controller, _SpeedFilter):
         one do not chatter.
     """
 
-    def __init__(self, kp=900.0, kd=45.0, kv=400.0, kx=60.0, *, speed_tau: float = 0.02, deadband: float = 6.0):
+    def __init__(self, kp=1300.0, kd=45.0, kv=800.0, kx=150.0, *, speed_tau: float = 0.02, deadband: float = 6.0):
         self.kp, self.kd, self.kv, self.kx = (_gain(kp, "kp"), _gain(kd, "kd"), _gain(kv, "kv"), _gain(kx, "kx"))
         self.speed_tau = float(speed_tau)
         self.deadband = float(deadband)

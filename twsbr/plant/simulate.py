@@ -349,7 +349,7 @@ class Simulator:
         main = blk.reshape(n, _NOISE_BLOCK, 3).transpose(1, 2, 0)
         if n != self.batch:
             main = main[:, :, self._seed_index]
-        main = np.ascontiguousarray(main)
+        main = main.copy()  # (also when B == 1, where the transposed view is contiguous)
         main[:, 0:2] *= cfg.accel_noise * ACCEL_LSB_PER_G
         main[:, 2] *= cfg.gyro_noise * GYRO_LSB_PER_DPS
         self._noise_main = main
@@ -359,7 +359,7 @@ class Simulator:
             aux = blk.reshape(n, _NOISE_BLOCK, 3).transpose(1, 2, 0)
             if n != self.batch:
                 aux = aux[:, :, self._seed_index]
-            aux = np.ascontiguousarray(aux)
+            aux = aux.copy()
             aux[:, 0] *= cfg.accel_noise * ACCEL_LSB_PER_G
             aux[:, 1:] *= cfg.gyro_noise * GYRO_LSB_PER_DPS
             self._noise_aux = aux
