@@ -46,9 +46,8 @@ def test_energy_decreases_with_friction():
 
 
 def test_motor_torque_is_internal():
-    """The motor torque acts between wheel and chassis: it does no work at rest on a locked... and
-    total horizontal momentum-like check: with the chassis held (omega = 0) a positive torque
-    accelerates the wheels toward +x and tips the chassis backward (theta decreasing)."""
+    """The motor torque acts between wheel and chassis: from rest a positive torque accelerates
+    the wheels toward +x and tips the chassis backward (theta decreasing)."""
     p = RobotParams(**LOSSLESS)
     vd, wd = accelerations(0.0, 0.0, 0.0, 0.1, p)
     assert vd > 0 and wd < 0
