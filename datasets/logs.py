@@ -39,7 +39,8 @@ from twsbr.errors import LogFormatError, ParameterError
 from twsbr.datasets.mcaplog import EVENTS_TOPIC, EXCITATION_TOPIC, TELEMETRY_TOPIC, Calibration, read_mcap
 from twsbr.datasets.quality import check_log
 
-__all__ = ["CANONICAL", "RAW_COLUMNS", "UNITS", "ALIASES", "load_log", "save_log", "log_format", "canonical_table"]
+__all__ = ["CANONICAL", "RAW_COLUMNS", "RAW_TELEMETRY", "UNITS", "ALIASES", "load_log", "save_log", "log_format",
+           "canonical_table", "raw_to_canonical", "save_raw_telemetry"]
 
 CANONICAL = ("t", "u", "r", "theta", "omega", "x", "v")
 RAW_COLUMNS = ("acc_x", "acc_y", "acc_z", "gyro_x", "gyro_y", "gyro_z", "enc_l", "enc_r", "pwm_l", "pwm_r",
@@ -99,6 +100,24 @@ def log_format(path) -> str:
     raise LogFormatError(f"{p}: unknown log format {ext or '(no extension)'!r}; expected .mcap, .csv or .parquet")
 
 
+def _raw_parquet_doc(path: Path):
+    try:
+        import pyarrow.parquet as pq
+
+        meta = pq.read_schema(path).metadata or {}
+    except ImportError as exc:
+        raise LogFormatError(f"{path}: reading Parquet needs pyarrow ({exc})") from None
+    except Exception as exc:  # noqa: BLE001 - pyarrow raises many kinds
+        raise LogFormatError(f"{path}: not a readable Parquet file ({exc})") from None
+    if RAW_META_KEY not in meta:
+        return None
+    try:
+        doc = json.loads(meta[RAW_META_KEY])
+    except json.JSONDecodeError:
+        raise LogFormatError(f"{path}: damaged twsbr metadata") from None
+    return doc if doc.get("format") == "twsbr.raw-telemetry" else None
+
+
 def load_log(path, *, columns: Mapping[str, str] | None = None, units: Mapping[str, str] | None = None,
              rate: float | None = None) -> pd.DataFrame:
     """Read a log (our MCAP, CSV or Parquet) into the canonical table, with its quality report.
@@ -139,6 +158,15 @@ def load_log(path, *, columns: Mapping[str, str] | None = None, units: Mapping[s
         raw, notes = _read_csv(path)
         df = canonical_table(raw, columns=columns, units=units, rate=rate, notes=notes)
     else:
+        doc = _raw_parquet_doc(path)
+        if doc is not None:
+            if columns or units:
+                raise ParameterError("--columns/--units apply to foreign logs, not to a twsbr telemetry table")
+            df = _load_raw_parquet(path, doc)
+            df.attrs["source"] = str(path)
+            df.attrs["format"] = "parquet"
+            df.attrs["quality"] = check_log(df).to_dict()
+            return df
         try:
             raw = pd.read_parquet(path)
         except ImportError as exc:
@@ -170,10 +198,8 @@ def _load_mcap(path: Path) -> pd.DataFrame:
         raise LogFormatError(f"{path}: no telemetry in this MCAP file"
                              + (" (it is truncated: try `twsbr recover`)" if contents.truncated else ""))
     rows = json.loads(b"[" + b",".join(m.data for m in tel) + b"]")
-    log_ns = np.array([m.log_time for m in tel], dtype=np.int64)
     pub_ns = np.array([m.publish_time for m in tel], dtype=np.int64)
-    keys = ("seq", "t_us", "boot", "ax", "ay", "az", "gx", "gy", "gz", "enc_l", "enc_r", "pwm_l", "pwm_r", "r",
-            "theta_e4", "flags")
+    keys = RAW_TELEMETRY
     try:
         arr = np.array([[row[k] for k in keys] for row in rows], dtype=np.int64)
     except (KeyError, TypeError) as exc:
@@ -181,24 +207,71 @@ def _load_mcap(path: Path) -> pd.DataFrame:
     col = {k: arr[:, i] for i, k in enumerate(keys)}
     cal = Calibration.from_dict(contents.meta_json("twsbr.calibration")) if "twsbr.calibration" in contents.metadata \
         else Calibration()
-    # Order by (boot, device time); the logger writes in arrival order already.
-    order = np.lexsort((col["t_us"], col["boot"]))
+    df, reset_times = raw_to_canonical(col, cal, publish_ns=pub_ns)
+    events = [json.loads(m.data) for m in contents.topic_messages(EVENTS_TOPIC)]
+    excitation = [json.loads(m.data) for m in contents.topic_messages(EXCITATION_TOPIC)]
+    hello = contents.meta_json("twsbr.hello")
+    df.attrs.update({
+        "rate": float(hello.get("loop_hz", cal.loop_hz)) if hello else float(cal.loop_hz),
+        "calibration": cal.to_dict(),
+        "hello": hello,
+        "excitation": contents.meta_json("twsbr.excitation") or (excitation[0] if excitation else {}),
+        "excitation_log": excitation,
+        "session": contents.meta_json("twsbr.session"),
+        "summary": contents.meta_json("twsbr.summary"),
+        "events": events,
+        "resets": reset_times,
+        "truncated": contents.truncated,
+        "missing": [],
+        "notes": notes,
+    })
+    return df
+
+
+#: Columns of a raw telemetry table (the TELEMETRY fields, plus the logger's reset counter).
+RAW_TELEMETRY = ("seq", "t_us", "boot", "ax", "ay", "az", "gx", "gy", "gz", "enc_l", "enc_r", "pwm_l", "pwm_r", "r",
+                 "theta_e4", "flags")
+
+
+def raw_to_canonical(col: Mapping[str, np.ndarray], cal: Calibration, *, publish_ns=None):
+    """The canonical table from raw TELEMETRY columns (as on the wire) and a calibration.
+
+    Parameters
+    ----------
+    col : mapping of str -> ndarray (N,)
+        The :data:`RAW_TELEMETRY` columns, integers.
+    cal : Calibration
+        IMU scales, gyro axis, encoder counts per revolution, wheel radius.
+    publish_ns : ndarray (N,), optional
+        Host-mapped device times [ns] (MCAP ``publish_time``): they place each
+        boot segment on the host's time axis; without them segments follow
+        each other one period apart.
+
+    Returns
+    -------
+    df : pandas.DataFrame
+    reset_times : list of float
+        Start [s] of each boot segment after the first.
+    """
+    col = {k: np.asarray(col[k], dtype=np.int64) for k in RAW_TELEMETRY}
+    order = np.lexsort((np.arange(len(col["seq"])), col["boot"]))
     if not np.all(order == np.arange(len(order))):
         col = {k: v[order] for k, v in col.items()}
-        pub_ns, log_ns = pub_ns[order], log_ns[order]
-    n = len(arr)
+        if publish_ns is not None:
+            publish_ns = np.asarray(publish_ns)[order]
+    n = len(col["seq"])
     t = np.empty(n)
     boots = col["boot"]
     breaks = np.flatnonzero(np.diff(boots) != 0) + 1
-    starts = np.concatenate(([0], breaks))
-    stops = np.concatenate((breaks, [n]))
-    t0_ns = int(pub_ns[0])
-    reset_times = []
+    starts = np.concatenate(([0], breaks)).astype(int)
+    stops = np.concatenate((breaks, [n])).astype(int)
+    t0_ns = int(publish_ns[0]) if publish_ns is not None and n else 0
     period = 1.0 / max(cal.loop_hz, 1.0)
+    reset_times = []
     for a, b in zip(starts.tolist(), stops.tolist()):
         tu = col["t_us"][a:b]
         unwrapped = tu + 2**32 * np.concatenate(([0], np.cumsum(np.diff(tu) < -(2**31))))
-        start = (int(pub_ns[a]) - t0_ns) * 1e-9
+        start = (int(publish_ns[a]) - t0_ns) * 1e-9 if publish_ns is not None else 0.0
         if a > 0:
             # A device faster than real time (the simulator) can start its next boot "before" the
             # previous one ended on the host clock: keep one monotonic time axis.
@@ -225,23 +298,48 @@ def _load_mcap(path: Path) -> pd.DataFrame:
         "enc_l": col["enc_l"], "enc_r": col["enc_r"], "pwm_l": col["pwm_l"], "pwm_r": col["pwm_r"],
         "seq": col["seq"], "flags": col["flags"],
     })
-    events = [json.loads(m.data) for m in contents.topic_messages(EVENTS_TOPIC)]
-    excitation = [json.loads(m.data) for m in contents.topic_messages(EXCITATION_TOPIC)]
-    hello = contents.meta_json("twsbr.hello")
-    df.attrs.update({
-        "rate": float(hello.get("loop_hz", cal.loop_hz)) if hello else float(cal.loop_hz),
-        "calibration": cal.to_dict(),
-        "hello": hello,
-        "excitation": contents.meta_json("twsbr.excitation") or (excitation[0] if excitation else {}),
-        "excitation_log": excitation,
-        "session": contents.meta_json("twsbr.session"),
-        "summary": contents.meta_json("twsbr.summary"),
-        "events": events,
-        "resets": reset_times,
-        "truncated": contents.truncated,
-        "missing": [],
-        "notes": notes,
-    })
+    return df, reset_times
+
+
+#: Parquet schema-metadata key of a raw telemetry table written by :func:`save_raw_telemetry`.
+RAW_META_KEY = b"twsbr.log"
+
+
+def save_raw_telemetry(path, col: Mapping[str, np.ndarray], meta: Mapping) -> None:
+    """Write raw TELEMETRY columns as a compact Parquet file (atomically) with twsbr metadata.
+
+    ``meta`` must hold ``calibration`` (a :class:`Calibration` dict) and may hold
+    anything JSON-serialisable (hello, excitation, truth, ...); :func:`load_log`
+    reads such a file like an MCAP log.
+    """
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    from twsbr.files import atomic_write_bytes
+
+    wide = {"t_us": np.int64, "seq": np.int32, "boot": np.int32, "enc_l": np.int32, "enc_r": np.int32}
+    arrays = {k: pa.array(np.asarray(col[k], dtype=np.int64).astype(wide.get(k, np.int16))) for k in RAW_TELEMETRY}
+    table = pa.table(arrays)
+    doc = {"format": "twsbr.raw-telemetry", "version": 1, **meta}
+    table = table.replace_schema_metadata({RAW_META_KEY: json.dumps(doc, sort_keys=True).encode()})
+    buf = pa.BufferOutputStream()
+    pq.write_table(table, buf, compression="zstd", compression_level=19, use_dictionary=False,
+                   write_statistics=False)
+    atomic_write_bytes(path, buf.getvalue().to_pybytes())
+
+
+def _load_raw_parquet(path: Path, doc: dict) -> pd.DataFrame:
+    import pyarrow.parquet as pq
+
+    if doc.get("version", 1) > 1:
+        raise LogFormatError(f"{path}: raw telemetry table version {doc.get('version')} is newer than this twsbr")
+    table = pq.read_table(path)
+    col = {k: table.column(k).to_numpy().astype(np.int64) for k in RAW_TELEMETRY}
+    cal = Calibration.from_dict(doc.get("calibration", {}))
+    df, resets = raw_to_canonical(col, cal)
+    df.attrs.update({k: v for k, v in doc.items() if k not in ("format", "version")})
+    df.attrs.update({"rate": float(cal.loop_hz), "calibration": cal.to_dict(), "resets": resets, "missing": [],
+                     "notes": list(doc.get("notes", []))})
     return df
 
 

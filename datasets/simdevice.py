@@ -54,7 +54,7 @@ from twsbr.datasets.protocol import (
     encode_frame,
 )
 
-__all__ = ["Faults", "ExcitationGenerator", "SimulatedDevice", "main"]
+__all__ = ["Faults", "ExcitationGenerator", "SimulatedDevice", "plant_tick", "main"]
 
 
 
@@ -122,6 +122,26 @@ class ExcitationGenerator:
 
     def value(self, k: int) -> int:
         return self._values[(k // self._hold) % self._n]
+
+
+def plant_tick(sim, r: int, excite: bool) -> tuple:
+    """One firmware tick on a :class:`twsbr.plant.Simulator` (batch of 1), in TELEMETRY units.
+
+    Returns
+    -------
+    tuple
+        ``(acc (3 ints), gyro (3 ints), enc, pwm, theta_e4, saturated, fallen, r_applied)``; a
+        fallen robot has its motors cut and no excitation (r = 0).
+    """
+    out = sim.step(r=float(r) if excite else 0.0)
+    m = out.meas
+    acc = m.accel_raw[0]
+    gyr = m.gyro_raw[0]
+    fell = bool(out.fell[0])
+    theta_e4 = int(round(float(m.theta[0]) / THETA_LSB))
+    theta_e4 = -32768 if theta_e4 < -32768 else 32767 if theta_e4 > 32767 else theta_e4
+    return ((int(acc[0]), int(acc[1]), int(acc[2])), (int(gyr[0]), int(gyr[1]), int(gyr[2])), int(m.enc[0]),
+            int(out.u[0]), theta_e4, bool(out.saturated[0]), fell, 0 if (fell or not excite) else int(r))
 
 
 def _validate(fields: ExcitationFields) -> bool:
@@ -480,24 +500,14 @@ class SimulatedDevice:
             # One control tick.
             r = gen.value(k)
             if replay_buf is not None:
-                acc, gyr, enc, u, theta_e, sat, fell, r = replay_buf[replay_i]
+                acc, gyr, enc, u, th, sat, fell, r = replay_buf[replay_i]
                 enc += enc_offset
                 replay_i += 1
                 if replay_i == len(replay_buf):
                     replay_i = 0
                     enc_offset += replay_buf[-1][2] - replay_buf[0][2]
             else:
-                out = sim.step(r=float(r) if gen.active else 0.0)
-                meas = out.meas
-                acc = meas.accel_raw[0]
-                gyr = meas.gyro_raw[0]
-                enc = int(meas.enc[0])
-                u = int(out.u[0])
-                theta_e = float(meas.theta[0])
-                sat = bool(out.saturated[0])
-                fell = bool(out.fell[0])
-                if fell:
-                    r = 0
+                acc, gyr, enc, u, th, sat, fell, r = plant_tick(sim, r, gen.active)
             flags = 0x01 | (0x02 if gen.active else 0)
             if fell:
                 flags |= 0x04 | 0x08
@@ -505,10 +515,9 @@ class SimulatedDevice:
                 flags |= 0x10
             t_us = tick * period_us if period_us is not None else (tick * 1_000_000) // self.rate
             seq = tick & 0xFFFF
-            th = max(-32768, min(32767, int(round(theta_e / THETA_LSB))))
-            tel = Telemetry(seq=seq, t_us=t_us & 0xFFFFFFFF, ax=int(acc[0]), ay=int(acc[1]), az=int(acc[2]),
-                            gx=int(gyr[0]), gy=int(gyr[1]), gz=int(gyr[2]), enc_l=enc, enc_r=enc, pwm_l=u, pwm_r=u,
-                            r=int(r), theta=th, flags=flags)
+            tel = Telemetry(seq=seq, t_us=t_us & 0xFFFFFFFF, ax=acc[0], ay=acc[1], az=acc[2],
+                            gx=gyr[0], gy=gyr[1], gz=gyr[2], enc_l=enc, enc_r=enc, pwm_l=u, pwm_r=u,
+                            r=r, theta=th, flags=flags)
             if fell and not fallen_reported:
                 fallen_reported = True
                 send(Event(seq=seq, t_us=tel.t_us, code=1, value=th))
@@ -535,15 +544,7 @@ class SimulatedDevice:
     def _precompute(self, sim, gen) -> list:
         """Simulate ``replay`` seconds of plant with the current excitation (for replay mode)."""
         n = max(1, int(round(self.replay * self.rate)))
-        buf = []
-        for k in range(n):
-            r = gen.value(k)
-            out = sim.step(r=float(r) if gen.active else 0.0)
-            m = out.meas
-            fell = bool(out.fell[0])
-            buf.append((tuple(int(a) for a in m.accel_raw[0]), tuple(int(g) for g in m.gyro_raw[0]), int(m.enc[0]),
-                        int(out.u[0]), float(m.theta[0]), bool(out.saturated[0]), fell, 0 if fell else int(r)))
-        return buf
+        return [plant_tick(sim, gen.value(k), gen.active) for k in range(n)]
 
 
 def main(argv=None) -> int:
