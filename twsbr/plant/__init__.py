@@ -10,9 +10,13 @@ from twsbr.plant.control import Controller, Measurements
 from twsbr.plant.dynamics import accelerations, mechanical_energy, state_derivative
 from twsbr.plant.linear import STATE_NAMES, LinearModel, c2d_zoh, linearize
 from twsbr.plant.params import PARAM_UNITS, RobotParams, load_robot, save_robot
+from twsbr.plant.result import SimResult
+from twsbr.plant.scenario import Scenario
 from twsbr.plant.sensors import ComplementaryFilter, SensorConfig
+from twsbr.plant.simulate import FALL_ANGLE, Simulator, simulate
 
 __all__ = [
+    "FALL_ANGLE",
     "PWM_MAX",
     "PARAM_UNITS",
     "STATE_NAMES",
@@ -21,7 +25,10 @@ __all__ = [
     "LinearModel",
     "Measurements",
     "RobotParams",
+    "Scenario",
     "SensorConfig",
+    "SimResult",
+    "Simulator",
     "accelerations",
     "c2d_zoh",
     "effective_pwm",
@@ -31,5 +38,6 @@ __all__ = [
     "motor_torque",
     "quantize_pwm",
     "save_robot",
+    "simulate",
     "state_derivative",
 ]
