@@ -345,8 +345,8 @@ class GreyBoxEstimator:
         Growth of the unstable mode over one window when ``window`` is not given.
     max_iter : int
         Levenberg-Marquardt iterations per reweighting pass.
-    reweight : int
-        Passes of channel-weight re-estimation.
+    coarse_windows : int
+        Windows used by the coarse first stage (a subset, one RK4 step per tick).
     substeps : int
         RK4 steps per tick.
     rel_tol : float
@@ -354,7 +354,7 @@ class GreyBoxEstimator:
     """
 
     def __init__(self, known: RobotParams, *, setup: SensorSetup | None = None, fixed=(), window=None,
-                 growth: float = 10.0, max_iter: int = 30, reweight: int = 2, substeps: int = 1,
+                 growth: float = 40.0, max_iter: int = 30, coarse_windows: int = 40, substeps: int = 2,
                  rel_tol: float = 0.25):
         self.known = known
         self.setup = setup or SensorSetup()
@@ -362,9 +362,11 @@ class GreyBoxEstimator:
         self.window = window
         self.growth = growth
         self.max_iter = max_iter
-        self.reweight = reweight
+        self.coarse_windows = coarse_windows
         self.substeps = substeps
         self.rel_tol = rel_tol
+        self._verbose = False
+        self._sub = substeps
 
     # -- set-up -------------------------------------------------------------
     def _free_names(self, channels) -> list:
@@ -390,24 +392,32 @@ class GreyBoxEstimator:
         return int(np.clip(round(math.log(self.growth) / lam / dt), 16, 200))
 
     # -- core ---------------------------------------------------------------
-    def _predict(self, win, names, theta, z, base, batch_params=None):
+    def _predict(self, win, names, theta, z, base, batch_params=None, substeps=None):
         P = dict(base)
         if batch_params is None:
             for n, v in zip(names, theta):
                 P[n] = float(v)
         else:
             P.update(batch_params)
-        return simulate_windows(win, P, z, self.known, accel_lag=self.setup.accel_lag, substeps=self.substeps)
+        return simulate_windows(win, P, z, self.known, accel_lag=self.setup.accel_lag,
+                                substeps=substeps or self._sub)
 
-    def _residuals(self, win, pred, wts, b=0):
-        S, L = win.U.shape
-        rs = []
+    def _errors(self, win, pred, b=0):
+        """Unweighted residuals per channel (S, L), zero where masked."""
+        out = {}
         for c in win.channels:
-            e = (win.Y[c] - pred[c][:, b, :]) * wts[c]
-            e = np.where(win.M[c] > 0, e, 0.0)
-            rs.append(e)
-        r = np.stack(rs, axis=-1).reshape(S, -1)
-        return np.nan_to_num(r, nan=1e6, posinf=1e6, neginf=-1e6)
+            e = np.where(win.M[c] > 0, win.Y[c] - pred[c][:, b, :], 0.0)
+            out[c] = np.nan_to_num(e, nan=1e3, posinf=1e3, neginf=-1e3)
+        return out
+
+    @staticmethod
+    def _weighted(win, err, wts):
+        S = win.U.shape[0]
+        return np.stack([err[c] * wts[c] for c in win.channels], axis=-1).reshape(S, -1)
+
+    @staticmethod
+    def _rms(win, err):
+        return {c: float(np.sqrt(np.sum(err[c] ** 2) / max(np.sum(win.M[c]), 1.0))) for c in win.channels}
 
     def _jacobian(self, win, names, theta, z, base, wts):
         S, L = win.U.shape
@@ -425,7 +435,7 @@ class GreyBoxEstimator:
             zz[:, 1 + Pn + k, k] += hz[k]
         P = dict(base)
         P.update(bp)
-        pred = simulate_windows(win, P, zz, self.known, accel_lag=self.setup.accel_lag, substeps=self.substeps)
+        pred = simulate_windows(win, P, zz, self.known, accel_lag=self.setup.accel_lag, substeps=self._sub)
         chans = win.channels
         W = np.stack([np.where(win.M[c] > 0, wts[c], 0.0) for c in chans], axis=-1)  # (S, L, C)
         Yh = np.stack([pred[c] for c in chans], axis=-1)  # (S, B, L, C)
@@ -437,50 +447,72 @@ class GreyBoxEstimator:
         r = np.where(W > 0, (Y - Yh[:, 0]) * W, 0.0).reshape(S, -1)
         return Jp, Jz, r
 
-    def _lm(self, win, names, theta, z, base, wts, *, max_iter, fit_params=True):
+    def _lm(self, win, names, theta, z, base, wts, *, max_iter, fit_params=True, adapt=False, lam=1e-3):
+        """Levenberg-Marquardt on (theta, z); with ``adapt`` the channel weights follow the residuals."""
         lo = np.array([_LOWER[n] for n in names])
         hi = np.array([_UPPER[n] for n in names])
-        lam = 1e-3
-        r = self._residuals(win, self._predict(win, names, theta, z[:, None, :], base), wts)
+        err = self._errors(win, self._predict(win, names, theta, z[:, None, :], base))
+
+        def reweight(err):
+            new = {c: 1.0 / max(sd, 1e-12) for c, sd in self._rms(win, err).items()}
+            if all(abs(new[c] / wts[c] - 1.0) <= 0.03 for c in new):
+                return False
+            wts.update(new)
+            return True
+
+        if adapt:
+            reweight(err)
+        r = self._weighted(win, err, wts)
         cost = float(np.sum(r * r))
         it, converged = 0, False
-        small = 0
         for it in range(1, max_iter + 1):
             Jp, Jz, r = self._jacobian(win, names, theta, z, base, wts)
             if not fit_params:
                 Jp = Jp[:, :, :0]
             improved = False
-            for _ in range(8):
+            for _ in range(10):
                 at_lo = theta <= lo + 1e-15
                 at_hi = theta >= hi - 1e-15
-                active = None
                 dp, dz, _, _ = profiled_normal_equations(Jp, Jz, r, damping=lam)
                 if fit_params:
                     push = (at_lo & (dp < 0)) | (at_hi & (dp > 0))
                     if push.any():
-                        active = push
-                        dp, dz, _, _ = profiled_normal_equations(Jp, Jz, r, damping=lam, active=active)
+                        dp, dz, _, _ = profiled_normal_equations(Jp, Jz, r, damping=lam, active=push)
                     t_new = np.clip(theta + dp, lo, hi)
                 else:
                     t_new = theta
                 z_new = z + dz
-                r_new = self._residuals(win, self._predict(win, names, t_new, z_new[:, None, :], base), wts)
+                err_new = self._errors(win, self._predict(win, names, t_new, z_new[:, None, :], base))
+                r_new = self._weighted(win, err_new, wts)
                 c_new = float(np.sum(r_new * r_new))
+                if self._verbose:
+                    print("  lm", it, lam, cost, c_new, fit_params)
                 if np.isfinite(c_new) and c_new < cost:
-                    rel = (cost - c_new) / max(cost, 1e-300)
-                    theta, z, cost, r = t_new, z_new, c_new, r_new
-                    lam = max(lam / 3.0, 1e-9)
+                    gain = cost - c_new
+                    theta, z, cost, err = t_new, z_new, c_new, err_new
+                    lam = max(lam / 4.0, 1e-9)
                     improved = True
                     break
                 lam *= 6.0
             if not improved:
                 converged = True
                 break
-            small = small + 1 if rel < 1e-7 else 0
-            if small >= 2:
+            if adapt and reweight(err):
+                r = self._weighted(win, err, wts)
+                cost = float(np.sum(r * r))
+                continue
+            # Converged when the cost (chi-square units once reweighted) stops moving.
+            if gain < 0.02 * cost / max(r.size, 1) + 1e-12 * cost:
                 converged = True
                 break
         return theta, z, cost, it, converged
+
+    @staticmethod
+    def _subset(win: Windows, idx) -> Windows:
+        pick = lambda a: None if a is None else a[idx]  # noqa: E731
+        return Windows(U=win.U[idx], Uprev=win.Uprev[idx], Y={c: v[idx] for c, v in win.Y.items()},
+                       M={c: v[idx] for c, v in win.M.items()}, cf_prev=pick(win.cf_prev),
+                       omega_fw=pick(win.omega_fw), start=win.start[idx], dt=win.dt)
 
     # -- public -------------------------------------------------------------
     def fit(self, obs_list, initial: InitialEstimate, *, nuisance: dict | None = None) -> GreyBoxResult:
@@ -523,16 +555,27 @@ class GreyBoxEstimator:
         # Channel weights from nominal sensor noise, then from the residuals.
         wts = {"gyro": 1.0 / 2e-3, "accel": 1.0 / 5e-3, "cf": 1.0 / 2e-4, "enc": 1.0 / 3e-3}
         wts = {c: wts[c] for c in channels}
-        theta, z, cost, _, _ = self._lm(win, names, theta, z, base, wts, max_iter=4, fit_params=False)
-        iters, converged = 0, False
-        for _ in range(self.reweight + 1):
-            pred = self._predict(win, names, theta, z[:, None, :], base)
-            for c in channels:
-                e = (win.Y[c] - pred[c][:, 0, :])[win.M[c] > 0]
-                sd = float(np.sqrt(np.mean(e * e))) if e.size else 1.0
-                wts[c] = 1.0 / max(sd, 1e-9)
-            theta, z, cost, it, converged = self._lm(win, names, theta, z, base, wts, max_iter=self.max_iter)
+        # Coarse stage: a subset of the windows, one RK4 step per tick.
+        iters = 0
+        self._sub = 1
+        step = max(1, S // self.coarse_windows)
+        idx = np.arange(0, S, step)
+        if step > 1:
+            sub = self._subset(win, idx)
+            zs = z[idx]
+            theta, zs, _, _, _ = self._lm(sub, names, theta, zs, base, wts, max_iter=3, fit_params=False)
+            theta, zs, _, it, _ = self._lm(sub, names, theta, zs, base, wts, max_iter=self.max_iter, adapt=True)
             iters += it
+        else:
+            theta, z, _, _, _ = self._lm(win, names, theta, z, base, wts, max_iter=3, fit_params=False)
+            theta, z, _, it, _ = self._lm(win, names, theta, z, base, wts, max_iter=self.max_iter, adapt=True)
+            iters += it
+        # Fine stage: every window, ``substeps`` RK4 steps per tick.
+        self._sub = self.substeps
+        theta, z, _, _, _ = self._lm(win, names, theta, z, base, wts, max_iter=2, fit_params=False)
+        theta, z, cost, it, converged = self._lm(win, names, theta, z, base, wts, max_iter=self.max_iter,
+                                                 adapt=True, lam=1e-4)
+        iters += it
         Jp, Jz, r = self._jacobian(win, names, theta, z, base, wts)
         cov = profiled_covariance(Jp, Jz, r, names)
         values = dict(zip(names, theta.tolist()))
@@ -545,7 +588,7 @@ class GreyBoxEstimator:
         params = self.known.replace(**full)
         pred = self._predict(win, names, theta, z[:, None, :], base)
         resid = {c: np.where(win.M[c] > 0, win.Y[c] - pred[c][:, 0, :], np.nan) for c in channels}
-        sigma = {c: float(1.0 / wts[c]) for c in channels}
+        sigma = {c: float(np.sqrt(np.nanmean(resid[c] ** 2))) for c in channels}
         fixed = {n: base[n] for n in list(PHYSICAL) + list(NUISANCE) if n not in names
                  and (n in PHYSICAL or n in ("imu_height", "filter_weight"))}
         nus = {k: v for k, v in values.items() if k in NUISANCE}

@@ -161,24 +161,14 @@ class EquationErrorLS:
                 fixed.add(name)
         return vals, fixed
 
-    def _solve(self, A, b, w1, w2, n1):
-        """Weighted, constrained solve; returns (beta (6,), cost)."""
+    def _problem(self):
+        """The convex problem, built once; data enter as cvxpy Parameters (DPP, no recompilation)."""
         vals, fixed = self._fixed_beta()
-        scale = np.array([1e-2, 1e-3, 1e-1, 1e-2, 2e-3, 2e-3])
-        W = np.concatenate([np.full(n1, w1), np.full(A.shape[0] - n1, w2)])
-        Aw = A * W[:, None] * scale[None, :]
-        bw = b * W
         free = [i for i, nm in enumerate(_BETA) if nm not in fixed]
-        for i, nm in enumerate(_BETA):
-            if nm in fixed:
-                bw = bw - Aw[:, i] * vals[nm] / scale[i]
-        Af = Aw[:, free]
-        # Reduce to the small triangular system (the fit only needs A'A and A'b).
-        q, rr = np.linalg.qr(Af)
-        c = q.T @ bw
-        resid0 = float(bw @ bw - c @ c)
-        norm = max(float(np.abs(rr).max()), 1e-300)
+        scale = np.array([1e-2, 1e-3, 1e-1, 1e-2, 2e-3, 2e-3])
         th = cp.Variable(len(free))
+        Rp = cp.Parameter((len(free), len(free)))
+        cpar = cp.Parameter(len(free))
         full = {}
         for j, i in enumerate(free):
             full[_BETA[i]] = scale[i] * th[j]
@@ -199,7 +189,33 @@ class EquationErrorLS:
             else:
                 j = free.index(0)
                 cons.append(cp.quad_over_lin(th[j], m / scale[0] ** 2) <= full["a22"])
-        prob = cp.Problem(cp.Minimize(cp.sum_squares((rr / norm) @ th - c / norm)), cons)
+        prob = cp.Problem(cp.Minimize(cp.sum_squares(Rp @ th - cpar)), cons)
+        return prob, th, Rp, cpar, free, scale, vals, fixed
+
+    def _solve(self, A, b, w1, w2, n1, problem):
+        """Weighted, constrained solve; returns (beta (6,), cost)."""
+        prob, th, Rp, cpar, free, scale, vals, fixed = problem
+        W = np.concatenate([np.full(n1, w1), np.full(A.shape[0] - n1, w2)])
+        Aw = A * W[:, None] * scale[None, :]
+        bw = b * W
+        for i, nm in enumerate(_BETA):
+            if nm in fixed:
+                bw = bw - Aw[:, i] * vals[nm] / scale[i]
+        Af = Aw[:, free]
+        # Reduce to a small triangular system (the fit only needs A'A and A'b).
+        G = Af.T @ Af
+        h = Af.T @ bw
+        d = np.sqrt(np.maximum(np.diag(G), 1e-300))
+        try:
+            Lc = np.linalg.cholesky(G / np.outer(d, d) + 1e-12 * np.eye(len(free))) * d[:, None]
+        except np.linalg.LinAlgError:
+            raise IdentificationError("the equations of motion are not excited by this log (singular "
+                                      "regressors); inject excitation with `twsbr log --excite ...`") from None
+        c = np.linalg.solve(Lc, h)
+        resid0 = float(bw @ bw - c @ c)
+        norm = max(float(np.abs(Lc).max()), 1e-300)
+        Rp.value = Lc.T / norm
+        cpar.value = c / norm
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
             try:
@@ -233,9 +249,10 @@ class EquationErrorLS:
             grid = [self.known.dead]
         else:
             umax = max(float(np.max(np.abs(o.u))) for o in obs_list)
-            grid = list(np.arange(0.0, min(self.dead_max, max(umax - 5.0, 0.0)) + 1e-9, 1.0)) or [0.0]
+            grid = list(np.arange(0.0, min(self.dead_max, max(umax - 5.0, 0.0)) + 1e-9, 2.0)) or [0.0]
 
         parts = self._prepare(states, obs_list)
+        problem = self._problem()
 
         def evaluate(dead, w1=None, w2=None):
             A1, b1, A2, b2 = self._columns(parts, dead)
@@ -244,7 +261,7 @@ class EquationErrorLS:
             if w1 is None:
                 w1 = 1.0 / max(float(np.std(b1)), 1e-12)
                 w2 = w1 * self.known.R
-            return self._solve(A, b, w1, w2, A1.shape[0]), (A1, b1, A2, b2)
+            return self._solve(A, b, w1, w2, A1.shape[0], problem), (A1, b1, A2, b2)
 
         # Weights from a first fit at a typical dead zone, then the grid.
         (beta0, _), (A1, b1, A2, b2) = evaluate(grid[len(grid) // 4] if len(grid) > 1 else grid[0])
@@ -259,7 +276,7 @@ class EquationErrorLS:
         best = min(range(len(costs)), key=lambda i: costs[i][1])
         if len(grid) > 1:
             d0 = costs[best][0]
-            for d in np.arange(max(d0 - 0.75, 0.0), d0 + 0.76, 0.25):
+            for d in np.arange(max(d0 - 1.5, 0.0), d0 + 1.51, 0.5):
                 if any(abs(d - c[0]) < 1e-9 for c in costs):
                     continue
                 (beta, cost), _ = evaluate(float(d), w1, w2)
