@@ -44,6 +44,7 @@
  * in2_r stby enc_l_a enc_l_b enc_r_a enc_r_b; inv_l/inv_r = 1 flip a motor's
  * direction, enc_l_sign/enc_r_sign = -1 flip an encoder.
  */
+#include <stdarg.h>
 #include <stdint.h>
 #include <stdio.h>
 #include <stdlib.h>
@@ -373,6 +374,13 @@ static void gpior2_write(struct avr_t *a, avr_io_addr_t addr, uint8_t v, void *p
 	buf_push(&mbox_out, v);
 }
 
+/* simavr's messages go to stderr (stdout carries the protocol); errors only */
+static void to_stderr(struct avr_t *a, const int level, const char *format, va_list ap)
+{
+	(void)a;
+	if (level <= LOG_ERROR) vfprintf(stderr, format, ap);
+}
+
 /* keep the simulation as fast as the host allows: no real-time sleeping */
 static void no_sleep(struct avr_t *a, avr_cycle_count_t howLong)
 {
@@ -479,6 +487,7 @@ int main(int argc, char **argv)
 		fprintf(stderr, "usage: twsbr_sim [--pins k=v,...] [--freq HZ] [--mcu NAME] firmware.elf\n");
 		return 2;
 	}
+	avr_global_logger_set(to_stderr);
 	elf_firmware_t f;
 	memset(&f, 0, sizeof f);
 	if (elf_read_firmware(elf, &f) != 0) {
