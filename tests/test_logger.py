@@ -264,6 +264,8 @@ def test_sigkill_is_recoverable(tmp_path, capsys):
             proc.kill()
     before = read_mcap(out)
     assert before.truncated
+    partial = load_log(out)  # readable as it is, with a note saying so
+    assert any("recover" in n for n in partial.attrs["notes"]) and partial.attrs["truncated"]
     with pytest.raises(Exception):
         from mcap.reader import make_reader
 
@@ -364,3 +366,25 @@ def test_chunks_are_bounded_and_flushed(tmp_path):
     assert len(sizes) >= 20 and max(sizes) <= CHUNK_LIMIT
     spans = [(ci.message_end_time - ci.message_start_time) * 1e-9 for ci in summary.chunk_indexes]
     assert max(spans) <= 1.5  # device time per chunk at 1 kHz ~ 1 s of data at most
+
+
+def test_log_simulate_and_ports(tmp_path, capsys):
+    from twsbr.cli import log as cli_log
+    from twsbr.cli import ports as cli_ports
+    import argparse
+
+    out = tmp_path / "sim.mcap"
+    assert cli_log.main(["--simulate", "-o", str(out), "--duration", "2", "--excite", "multisine:amp=30,fmax=8",
+                         "--quiet", "--json"]) == 0
+    doc = json.loads(capsys.readouterr().out)
+    assert doc["frames"] == 400 and doc["reason"] == "duration" and doc["exit_code"] == 0
+    df = load_log(out)
+    assert df.attrs["excitation"]["spec"] == "multisine:amp=30,fmin=0.1,fmax=8,period=10"
+    p = argparse.ArgumentParser()
+    cli_ports.add_arguments(p)
+    assert cli_ports.run(p.parse_args(["--all", "--json"])) == 0
+    listing = json.loads(capsys.readouterr().out)
+    assert isinstance(listing["ports"], list)
+    assert all({"device", "vid_pid", "candidate"} <= set(x) for x in listing["ports"])
+    assert cli_log.main(["--simulate", "-o", str(out), "--excite", "bogus:1"]) == 1
+    assert "unknown excitation" in capsys.readouterr().err
