@@ -21,10 +21,16 @@ from twsbr.tuning.cost import CostSpec, RunCostAccumulator
 __all__ = ["plant_scenario", "noise_seed", "simulate_nonlinear"]
 
 
-def noise_seed(seed: int, scenario_index: int, plant_index: int) -> int:
-    """Sensor-noise seed of one (plant, scenario) run, shared by every candidate (common random numbers)."""
-    return int(np.random.SeedSequence([int(seed) & 0xFFFFFFFF, int(scenario_index), int(plant_index)])
-               .generate_state(1)[0])
+def noise_seed(seed: int, scenario_index: int, plant_index: int, n_scenarios: int) -> int:
+    """Sensor-noise seed of one (plant, scenario) run, shared by every candidate (common random numbers).
+
+    The seeds increase with the run index ``plant_index * n_scenarios +
+    scenario_index`` from a base drawn from the tuning seed, so that a block of
+    runs lists its seeds in sorted order (the simulator's noise blocks are
+    indexed by sorted unique seed).
+    """
+    base = int(np.random.SeedSequence([int(seed) & 0xFFFFFFFF, 0x5EED]).generate_state(1)[0]) % (1 << 40)
+    return base + int(plant_index) * int(n_scenarios) + int(scenario_index)
 
 
 def plant_scenario(sc, params, seed: int) -> PlantScenario:

@@ -33,6 +33,7 @@ from scipy.optimize import differential_evolution
 from twsbr.errors import ParameterError
 
 __all__ = [
+    "StopSearch",
     "Generation",
     "OptimizeResult",
     "Optimizer",
@@ -44,6 +45,10 @@ __all__ = [
 ]
 
 Objective = Callable[[np.ndarray], np.ndarray]
+
+
+class StopSearch(Exception):
+    """Raised by a generation callback to end a search early (it returns the best so far)."""
 
 
 @dataclass(frozen=True)
@@ -116,11 +121,13 @@ class _Tracker:
         self.best_x = None
         self.best = math.inf
         self.history: list[Generation] = []
+        self.last = None
 
     def __call__(self, X: np.ndarray) -> np.ndarray:
         X = np.clip(np.asarray(X, dtype=float), 0.0, 1.0)
         f = np.asarray(self.fobj(X), dtype=float).reshape(len(X))
         f = np.where(np.isfinite(f), f, 1e12)
+        self.last = f
         self.evaluations += len(X)
         i = int(np.argmin(f))
         if f[i] < self.best:
@@ -141,16 +148,25 @@ class Optimizer:
         Generations after the initial population.
     popsize : int
         Candidates per generation.
+    init_sigma : float, optional
+        Initial spread around the first start point (unit-box units): the
+        initial population (DE) or step size (CMA-ES). Default: the whole
+        box (DE: Latin hypercube) or 0.25 (CMA-ES).
     """
 
     name = "base"
 
-    def __init__(self, *, generations: int = 30, popsize: int = 24):
+    def __init__(self, *, generations: int = 30, popsize: int = 24, init_sigma: float | None = None):
+        if generations < 0 or popsize < 4:
+            raise ParameterError("an optimizer needs generations >= 0 and a population of at least 4")
+        if init_sigma is not None and not 0 < init_sigma <= 1:
+            raise ParameterError("init_sigma must be in (0, 1]")
         self.generations = int(generations)
         self.popsize = int(popsize)
+        self.init_sigma = init_sigma
 
     def minimize(self, fobj: Objective, n: int, *, x0: np.ndarray | None = None, seed: int = 1,
-                 callback=None, phase: str = "") -> OptimizeResult:
+                 callback=None, phase: str = "", init: np.ndarray | None = None) -> OptimizeResult:
         """Minimise ``fobj`` over ``[0, 1]^n``.
 
         Parameters
@@ -166,6 +182,9 @@ class Optimizer:
             Called with each :class:`Generation`.
         phase : str
             Label for the history.
+        init : ndarray, shape (k, n), optional
+            A population to continue from (e.g. the previous stage's, best
+            first); completed with points around its best row.
         """
         raise NotImplementedError
 
@@ -186,26 +205,31 @@ class DifferentialEvolution(Optimizer):
     name = "de"
 
     def __init__(self, *, generations: int = 30, popsize: int = 24, mutation=(0.5, 1.0),
-                 recombination: float = 0.7, strategy: str = "best1bin"):
-        super().__init__(generations=generations, popsize=popsize)
+                 recombination: float = 0.7, strategy: str = "best1bin", init_sigma: float | None = None):
+        super().__init__(generations=generations, popsize=popsize, init_sigma=init_sigma)
         self.mutation = mutation
         self.recombination = recombination
         self.strategy = strategy
 
-    def minimize(self, fobj, n, *, x0=None, seed=1, callback=None, phase=""):
+    def minimize(self, fobj, n, *, x0=None, seed=1, callback=None, phase="", init=None):
         track = _Tracker(fobj, phase, callback)
         rng = np.random.default_rng([int(seed), 0xDE])
         pop = max(5, self.popsize)
-        init = _initial_population(rng, pop, n, x0)
+        init = _initial_population(rng, pop, n, x0, self.init_sigma, init)
 
         def vec(xt):  # scipy passes (n, S)
             return track(np.asarray(xt).T)
 
-        res = differential_evolution(
-            vec, [(0.0, 1.0)] * n, strategy=self.strategy, maxiter=self.generations, init=init,
-            mutation=self.mutation, recombination=self.recombination, seed=rng, polish=False,
-            tol=0.0, atol=0.0, vectorized=True, updating="deferred",
-        )
+        try:
+            res = differential_evolution(
+                vec, [(0.0, 1.0)] * n, strategy=self.strategy, maxiter=self.generations, init=init,
+                mutation=self.mutation, recombination=self.recombination, seed=rng, polish=False,
+                tol=0.0, atol=0.0, vectorized=True, updating="deferred",
+            )
+        except StopSearch:
+            return OptimizeResult(x=track.best_x, cost=track.best, evaluations=track.evaluations,
+                                  history=tuple(track.history), population=track.best_x[None],
+                                  population_costs=np.array([track.best]))
         x = np.clip(np.asarray(res.x, dtype=float), 0.0, 1.0)
         cost = float(res.fun)
         if track.best < cost:
@@ -217,16 +241,25 @@ class DifferentialEvolution(Optimizer):
                               population=popn[order], population_costs=pc[order])
 
 
-def _initial_population(rng, pop, n, x0):
-    """Latin hypercube in the unit box, with the start points as the first rows."""
-    cut = (np.arange(pop)[:, None] + rng.random((pop, n))) / pop
-    init = np.empty((pop, n))
-    for j in range(n):
-        init[:, j] = cut[rng.permutation(pop), j]
+def _initial_population(rng, pop, n, x0, sigma=None, given=None):
+    """Initial population: the given rows, then the start points, then a Latin hypercube
+    (or, with ``sigma``, a Gaussian cloud around the first row)."""
+    rows = []
+    if given is not None:
+        rows += list(np.clip(np.atleast_2d(np.asarray(given, dtype=float)), 0.0, 1.0))
     if x0 is not None:
-        x0 = np.clip(np.atleast_2d(np.asarray(x0, dtype=float)), 0.0, 1.0)
-        k = min(len(x0), pop)
-        init[:k] = x0[:k]
+        rows += list(np.clip(np.atleast_2d(np.asarray(x0, dtype=float)), 0.0, 1.0))
+    rows = rows[:pop]
+    if sigma is not None and rows:
+        fill = _mirror(rows[0] + sigma * rng.standard_normal((pop, n)))
+    else:
+        cut = (np.arange(pop)[:, None] + rng.random((pop, n))) / pop
+        fill = np.empty((pop, n))
+        for j in range(n):
+            fill[:, j] = cut[rng.permutation(pop), j]
+    init = fill
+    if rows:
+        init[:len(rows)] = np.array(rows)
     return init
 
 
@@ -237,19 +270,17 @@ class CMAES(Optimizer):
     ----------
     generations, popsize : int
         Generations and lambda.
-    sigma0 : float
-        Initial step size (unit-box units).
+    init_sigma : float, optional
+        Initial step size (unit-box units, default 0.25).
     """
 
     name = "cmaes"
 
-    def __init__(self, *, generations: int = 30, popsize: int = 24, sigma0: float = 0.25):
-        super().__init__(generations=generations, popsize=popsize)
-        if not 0 < sigma0 <= 1:
-            raise ParameterError("sigma0 must be in (0, 1]")
-        self.sigma0 = float(sigma0)
+    def __init__(self, *, generations: int = 30, popsize: int = 24, init_sigma: float | None = None):
+        super().__init__(generations=generations, popsize=popsize, init_sigma=init_sigma)
+        self.sigma0 = 0.25 if init_sigma is None else float(init_sigma)
 
-    def minimize(self, fobj, n, *, x0=None, seed=1, callback=None, phase=""):
+    def minimize(self, fobj, n, *, x0=None, seed=1, callback=None, phase="", init=None):
         track = _Tracker(fobj, phase, callback)
         rng = np.random.default_rng([int(seed), 0xC3A])
         lam = max(4, self.popsize)
@@ -263,10 +294,17 @@ class CMAES(Optimizer):
         cmu = min(1 - c1, 2 * (mueff - 2 + 1 / mueff) / ((n + 2) ** 2 + mueff))
         damps = 1 + 2 * max(0.0, math.sqrt((mueff - 1) / (n + 1)) - 1) + cs
         chin = math.sqrt(n) * (1 - 1 / (4 * n) + 1 / (21 * n * n))
+        if init is not None:
+            x0 = np.vstack([np.atleast_2d(init)[:1]] + ([np.atleast_2d(x0)] if x0 is not None else []))
         if x0 is not None:
             starts = np.clip(np.atleast_2d(np.asarray(x0, dtype=float)), 0.0, 1.0)
             # Evaluate the start points first and centre on the best of them.
-            f0 = track(starts)
+            try:
+                f0 = track(starts)
+            except StopSearch:
+                return OptimizeResult(x=track.best_x, cost=track.best, evaluations=track.evaluations,
+                                      history=tuple(track.history), population=starts,
+                                      population_costs=np.full(len(starts), track.best))
             mean = starts[int(np.argmin(f0))].copy()
         else:
             mean = np.full(n, 0.5)
@@ -282,7 +320,10 @@ class CMAES(Optimizer):
             y = (z * D) @ B.T
             X = _mirror(mean + sigma * y)
             y = (X - mean) / sigma  # the repaired steps
-            f = track(X)
+            try:
+                f = track(X)
+            except StopSearch:
+                break
             order = np.argsort(f, kind="stable")
             last_pop, last_f = X[order], f[order]
             yw = w @ y[order[:mu]]
@@ -351,7 +392,13 @@ def compass_polish(fobj: Objective, x: np.ndarray, cost: float | None = None, *,
             if extra is not None and len(extra):
                 rows.append(np.clip(np.atleast_2d(extra), 0.0, 1.0))
             cands = np.vstack(rows)
-        f = track(cands)
+        try:
+            f = track(cands)
+        except StopSearch:
+            i = int(np.argmin(np.where(np.isfinite(track.last), track.last, np.inf))) if track.last is not None else -1
+            if i >= 0 and track.last[i] < best:
+                best, x = float(track.last[i]), cands[i].copy()
+            break
         if first and cost is None:
             best = float(f[0])
         first = False

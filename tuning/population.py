@@ -22,6 +22,7 @@ import numpy as np
 
 from twsbr.errors import ParameterError
 from twsbr.plant.control import Controller, Measurements
+from twsbr.tuning.fastfis import surface
 
 __all__ = ["FlcTables", "FloatFLCBank", "PDBank", "flc_tables", "table_error", "grid_points"]
 
@@ -96,18 +97,18 @@ def flc_tables(fises, *, subdiv: int = 3) -> FlcTables:
     be, bd = _pad(be_rows), _pad(bd_rows)
     for fis, ge, gd in zip(fises, be, bd):
         E, D = np.meshgrid(ge, gd, indexing="ij")
-        vals.append(np.asarray(fis.evaluate(E, D), dtype=float).ravel())
+        vals.append(surface(fis, E, D).ravel())
     return FlcTables(be, bd, np.stack(vals))
 
 
 def _locate(bp: np.ndarray, x: np.ndarray):
     """Cell index and fraction of ``x`` (P, m) on per-row breakpoints ``bp`` (P, K)."""
-    K = bp.shape[1]
-    i = (bp[:, None, :] <= x[:, :, None]).sum(axis=2) - 1
-    np.clip(i, 0, K - 2, out=i)
-    lo = np.take_along_axis(bp, i, axis=1)
-    hi = np.take_along_axis(bp, i + 1, axis=1)
-    w = hi - lo
+    P, K = bp.shape
+    i = (bp[:, None, 1:-1] <= x[:, :, None]).sum(axis=2)
+    flat = bp.ravel()
+    k = i + (np.arange(P) * K)[:, None]
+    lo = flat[k]
+    w = flat[k + 1] - lo
     with np.errstate(divide="ignore", invalid="ignore"):
         f = np.where(w > 0, (x - lo) / w, 0.0)
     np.clip(f, 0.0, 1.0, out=f)
@@ -119,12 +120,13 @@ def interpolate(tables: FlcTables, xe: np.ndarray, xd: np.ndarray) -> np.ndarray
     kd = tables.bd.shape[1]
     i, fe = _locate(tables.be, xe)
     j, fd = _locate(tables.bd, xd)
-    base = i * kd + j
     v = tables.values
-    v00 = np.take_along_axis(v, base, axis=1)
-    v01 = np.take_along_axis(v, base + 1, axis=1)
-    v10 = np.take_along_axis(v, base + kd, axis=1)
-    v11 = np.take_along_axis(v, base + kd + 1, axis=1)
+    base = i * kd + j + (np.arange(v.shape[0]) * v.shape[1])[:, None]
+    flat = v.ravel()
+    v00 = flat[base]
+    v01 = flat[base + 1]
+    v10 = flat[base + kd]
+    v11 = flat[base + kd + 1]
     a = v00 + fd * (v01 - v00)
     b = v10 + fd * (v11 - v10)
     return a + fe * (b - a)

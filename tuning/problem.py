@@ -89,13 +89,14 @@ class TuningProblem(EvaluationProblem):
             s0 = np.broadcast_to(s0[None], (P, E, S, 4)).reshape(-1, 4)
             robots = [p for p in self.plants for _ in range(S)] * P
             plants = linear_batch(robots, rate=self.rate, nominal=self.linear_nominal)
-            out = simulate_linear(bank, plants, s0, self.steps, cost=self.cost, record=record)
+            out = simulate_linear(bank, plants, s0, self.steps, cost=self.cost, record=record,
+                                  sensors=self.sensors)
         else:
             robots, scen = [], []
             for e, p in enumerate(self.plants):
                 for s, sc in enumerate(self.scenarios):
                     robots.append(p)
-                    scen.append(plant_scenario(sc, p, noise_seed(self.seed, s + 1000 * sc.noise_seed, e)))
+                    scen.append(plant_scenario(sc, p, noise_seed(self.seed, s, e, len(self.scenarios))))
             out = simulate_nonlinear(bank, robots * P, scen * P, self.steps, sensors=self.sensors,
                                      cost=self.cost, rate=self.rate, record=record)
         return out["cost"].reshape(P, E, S), out

@@ -42,6 +42,7 @@ from twsbr.errors import ParameterError
 from twsbr.fuzzy.description import ControllerDescription, SpeedPath
 from twsbr.fuzzy.fis import Rule, SugenoOutput
 from twsbr.fuzzy.presets import SET_NAMES, partition_from_peaks
+from twsbr.tuning.fastfis import surface
 from twsbr.tuning.population import FloatFLCBank, PDBank
 
 __all__ = ["Bound", "SearchSpace", "FlcSpace", "PdSpace", "GAIN_BOUNDS", "TUNE_GROUPS"]
@@ -289,6 +290,27 @@ class FlcSpace(SearchSpace):
             one = math.log(1.0 / lo) / math.log(hi / lo)
             x += [one] * (self.sizes[0] // 2 + self.sizes[1] // 2)
         return np.clip(np.array(x, dtype=float), 0.0, 1.0)
+
+    def from_pd(self, pd: dict) -> np.ndarray:
+        """The point whose small-signal behaviour is the PD ``pd`` (``Kp, Kd, Kv, Kx, tau``).
+
+        The start's sets and rules are kept; the slopes are divided by the
+        FIS's slopes at the origin so that ``u`` matches the PD near upright.
+        """
+        x = self.x0().copy()
+        fis = self.describe(x).fis
+        h = 1e-3
+        sx = float(surface(fis, np.array([h]), np.array([0.0]))[0] - surface(fis, np.array([-h]),
+                                                                              np.array([0.0]))[0]) / (2 * h)
+        sy = float(surface(fis, np.array([0.0]), np.array([h]))[0] - surface(fis, np.array([0.0]),
+                                                                             np.array([-h]))[0]) / (2 * h)
+        sx = sx if sx > 1e-6 else 1.0
+        sy = sy if sy > 1e-6 else 1.0
+        vals = {"Gp": pd["Kp"] / sx, "Gd": pd["Kd"] / sy, "Ku": 1.0, "Ki": 0.0, "Kv": pd["Kv"], "Kx": pd["Kx"],
+                "tau": pd["tau"]}
+        for i, k in enumerate(("Gp", "Gd", "Ku", "Ki", "Kv", "Kx", "tau")):
+            x[i] = GAIN_BOUNDS[k].unit(vals[k])
+        return x
 
     def bank(self, X: np.ndarray) -> FloatFLCBank:
         return FloatFLCBank.from_descriptions([self.describe(x) for x in np.atleast_2d(X)], subdiv=self.subdiv)

@@ -1,0 +1,579 @@
+"""The tuner: global search on the linear model, then the nonlinear model, then a local polish.
+
+:class:`FlcTuner` is the estimator behind ``twsbr tune``: ``__init__`` only
+stores the options, :meth:`FlcTuner.fit` takes the identified model and
+returns a frozen :class:`TuneResult`.
+
+The search, for a budget of ``T`` seconds (see :class:`SearchPlan`):
+
+1. **best PD** (``PdSpace``: Kp, Kd and the wheel-speed path), with the same
+   optimizer, cost, ensemble and scenarios: global search on the linear
+   model, then on the nonlinear model from the linear search's final
+   population, then a compass polish on the nonlinear model;
+2. **the FLC** (``FlcSpace``: gains, membership functions, optionally rule
+   consequents), the same three stages. Its first population holds the start
+   controller, the FLC that acts like the best PD near upright
+   (:meth:`FlcSpace.from_pd`), and points around the latter;
+3. **verification**: the best FLC candidates are re-scored with the
+   controller the firmware runs (``final_controller``: the bit-exact
+   fixed-point table arithmetic when available) and the best of them is
+   the result.
+
+Each generation is one lockstep batch (candidates x plants x scenarios)
+evaluated through :func:`twsbr.tuning.executor.evaluate`.
+
+**Determinism.** The wall-clock budget is turned into numbers of
+generations *before* the search, from a fixed cost model of this code
+(:data:`COST_MODEL`, seconds per simulated tick measured on the reference
+2-core machine) -- not from a measurement of the machine at hand. So the
+same seed, options and budget give the same generations, the same
+candidates and byte-identical controller files on any machine and with any
+number of workers. A safety deadline (1.5 x budget + 15 s) ends a search
+early on a machine much slower than the reference; the result then says
+``truncated: true`` and is not reproducible.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field, fields
+from pathlib import Path
+
+import numpy as np
+
+from twsbr.errors import ParameterError
+from twsbr.fuzzy.description import ControllerDescription, load_controller
+from twsbr.fuzzy.presets import PRESETS, preset
+from twsbr.plant.params import RobotParams
+from twsbr.tuning.cost import CostSpec
+from twsbr.tuning.ensemble import Ensemble, RobustSpec, build_ensemble, parse_robust
+from twsbr.tuning.executor import evaluate, process_pool
+from twsbr.tuning.modelfile import TuningModel, load_model
+from twsbr.tuning.optimizers import Generation, StopSearch, compass_polish, make_optimizer
+from twsbr.tuning.problem import MODELS, TuningProblem
+from twsbr.tuning.scenarios import Scenario, parse_scenarios
+from twsbr.tuning.space import TUNE_GROUPS, FlcSpace, PdSpace
+
+__all__ = ["COST_MODEL", "SearchPlan", "StageResult", "TuneResult", "FlcTuner", "parse_budget", "resolve_start"]
+
+#: Cost model of one generation, ``steps * (a + b * runs) + candidates * c`` seconds, per
+#: model: (a [s/tick], b [s/(run tick)], c [s/candidate]). Measured on the reference
+#: 2-core machine (benchmarks/bench_tune.py prints the measured figures next to these).
+COST_MODEL = {
+    "linear": (1.6e-4, 0.9e-6, 3e-3),
+    "nonlinear": (3.2e-4, 2.2e-6, 3e-3),
+}
+
+#: Share of the search budget of each stage (PD, FLC) and phase (linear, nonlinear, polish).
+_STAGE_SHARE = {"pd": 0.3, "flc": 0.7}
+_PHASE_SHARE = {"linear": 0.4, "nonlinear": 0.45, "polish": 0.15}
+
+
+def parse_budget(text) -> float:
+    """``"60s"``, ``"2m"``, ``"90"`` -> seconds."""
+    if isinstance(text, (int, float)):
+        value = float(text)
+    else:
+        t = str(text).strip().lower()
+        scale = 1.0
+        if t.endswith("min"):
+            t, scale = t[:-3], 60.0
+        elif t.endswith("m"):
+            t, scale = t[:-1], 60.0
+        elif t.endswith("s"):
+            t = t[:-1]
+        try:
+            value = float(t) * scale
+        except ValueError:
+            raise ParameterError(f"--budget {text!r}: expected seconds, e.g. 60s or 2m") from None
+    if not (math.isfinite(value) and value > 0):
+        raise ParameterError(f"--budget must be > 0 s, got {text!r}")
+    return value
+
+
+def resolve_start(start) -> ControllerDescription:
+    """A start controller: a preset name, a controller file, or a description."""
+    if isinstance(start, ControllerDescription):
+        return start
+    if start in PRESETS:
+        return preset(start)
+    path = Path(str(start))
+    if not path.exists():
+        raise ParameterError(f"--start {start!r}: not a preset ({', '.join(PRESETS)}) nor an existing file")
+    return load_controller(path)
+
+
+@dataclass(frozen=True)
+class SearchPlan:
+    """Generations of every stage and phase (fixes the work, hence the result, for a seed).
+
+    Attributes
+    ----------
+    popsize : int
+        Candidates per generation of the global searches.
+    pd_linear, pd_nonlinear, pd_polish : int
+        Generations (polish: compass iterations) of the best-PD stage.
+    flc_linear, flc_nonlinear, flc_polish : int
+        The same for the FLC.
+    finalists : int
+        FLC candidates re-scored with the final controller.
+    """
+
+    popsize: int = 16
+    pd_linear: int = 8
+    pd_nonlinear: int = 6
+    pd_polish: int = 3
+    flc_linear: int = 10
+    flc_nonlinear: int = 8
+    flc_polish: int = 3
+    finalists: int = 4
+
+    def __post_init__(self):
+        for f in fields(self):
+            v = getattr(self, f.name)
+            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 0:
+                raise ParameterError(f"search plan {f.name} must be a non-negative integer")
+        if self.popsize < 5:
+            raise ParameterError("search plan popsize must be >= 5")
+        if self.finalists < 1:
+            raise ParameterError("search plan needs at least one finalist")
+
+    def to_dict(self) -> dict:
+        return {f.name: getattr(self, f.name) for f in fields(self)}
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "SearchPlan":
+        return cls(**{k: int(v) for k, v in d.items()})
+
+    @classmethod
+    def from_budget(cls, seconds: float, *, runs: int, steps_linear: int, steps_nonlinear: int,
+                    n_pd: int, n_flc: int, against=MODELS, popsize: int | None = None) -> "SearchPlan":
+        """The plan that fits ``seconds`` under :data:`COST_MODEL` (deterministic).
+
+        Parameters
+        ----------
+        seconds : float
+            Search budget.
+        runs : int
+            Runs per candidate (plants x scenarios).
+        steps_linear, steps_nonlinear : int
+            Ticks per run of each model.
+        n_pd, n_flc : int
+            Dimensions of the two spaces.
+        against : sequence of str
+            Models searched (``linear``, ``nonlinear``).
+        popsize : int, optional
+            Default: 16, or 24 above 12 dimensions.
+        """
+        pop = int(popsize or (24 if n_flc > 12 else 16))
+
+        def gen_time(model, P):
+            a, b, c = COST_MODEL[model]
+            steps = steps_linear if model == "linear" else steps_nonlinear
+            return steps * (a + b * P * runs) + P * c
+
+        # Verification (finalists, 5 s) is charged up front.
+        out = {"popsize": pop, "finalists": 4}
+        budget = max(seconds - gen_time("nonlinear", 4), 0.0)
+        for stage, n in (("pd", n_pd), ("flc", n_flc)):
+            share = budget * _STAGE_SHARE[stage]
+            lin_share = _PHASE_SHARE["linear"] if "linear" in against else 0.0
+            nl_share = _PHASE_SHARE["nonlinear"] + (0.0 if "linear" in against else _PHASE_SHARE["linear"])
+            if "nonlinear" not in against:
+                lin_share += nl_share
+                nl_share = 0.0
+            # Each global phase also evaluates an initial population (+1 generation).
+            lin = int(share * lin_share / gen_time("linear", pop)) - 1 if lin_share else 0
+            nl = int(share * nl_share / gen_time("nonlinear", pop)) - 1 if nl_share else 0
+            pol = int(share * _PHASE_SHARE["polish"] / gen_time("nonlinear", 2 * n))
+            if lin_share:
+                lin = max(lin, 2)
+            if nl_share:
+                nl = max(nl, 1)
+            out[f"{stage}_linear"] = max(lin, 0)
+            out[f"{stage}_nonlinear"] = max(nl, 0)
+            out[f"{stage}_polish"] = max(pol, 1)
+        return cls(**out)
+
+    def estimate(self, *, runs: int, steps_linear: int, steps_nonlinear: int, n_pd: int, n_flc: int,
+                 against=MODELS) -> float:
+        """Estimated seconds of the plan under :data:`COST_MODEL`."""
+        def gen_time(model, P):
+            a, b, c = COST_MODEL[model]
+            steps = steps_linear if model == "linear" else steps_nonlinear
+            return steps * (a + b * P * runs) + P * c
+
+        total = gen_time("nonlinear", self.finalists)
+        for stage, n in (("pd", n_pd), ("flc", n_flc)):
+            lin, nl, pol = (getattr(self, f"{stage}_{k}") for k in ("linear", "nonlinear", "polish"))
+            if "linear" in against:
+                total += (lin + 1) * gen_time("linear", self.popsize)
+            if "nonlinear" in against:
+                total += (nl + 1) * gen_time("nonlinear", self.popsize)
+            total += pol * gen_time("nonlinear", 2 * n)
+        return total
+
+
+@dataclass(frozen=True)
+class StageResult:
+    """Outcome of one search stage (``pd`` or ``flc``).
+
+    Attributes
+    ----------
+    name : str
+    x : tuple of float
+        Best point (unit box).
+    cost : float
+        Its ensemble cost (nonlinear model, search horizon).
+    parameters : dict
+        Named parameters of the best point.
+    evaluations : int
+    history : tuple of Generation
+    """
+
+    name: str
+    x: tuple
+    cost: float
+    parameters: dict
+    evaluations: int
+    history: tuple = ()
+
+    def to_dict(self) -> dict:
+        return {"name": self.name, "x": list(self.x), "cost": self.cost, "parameters": self.parameters,
+                "evaluations": self.evaluations, "history": [g.to_dict() for g in self.history]}
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "StageResult":
+        return cls(name=d["name"], x=tuple(d["x"]), cost=float(d["cost"]), parameters=dict(d["parameters"]),
+                   evaluations=int(d["evaluations"]),
+                   history=tuple(Generation.from_dict(g) for g in d.get("history", ())))
+
+
+@dataclass(frozen=True)
+class TuneResult:
+    """What :meth:`FlcTuner.fit` found.
+
+    Attributes
+    ----------
+    controller : ControllerDescription
+        The tuned fuzzy controller.
+    cost : float
+        Its ensemble cost with the final controller arithmetic (``arithmetic``).
+    start_cost : float
+        The start controller's cost on the same problem.
+    arithmetic : str
+        ``"fixed"`` (bit-exact table arithmetic) or ``"float"``.
+    pd : StageResult
+        The best PD (same optimizer, cost, ensemble, scenarios).
+    flc : StageResult
+    finalists : tuple of float
+        Costs of the re-scored finalists (final arithmetic), best first.
+    ensemble : Ensemble
+    scenarios : tuple of Scenario
+    cost_spec : CostSpec
+    plan : SearchPlan
+    options : dict
+        The tuner's options (JSON-ready).
+    truncated : bool
+        The safety deadline ended a search early (not reproducible).
+    seconds : float
+        Wall time (informative; not part of any output file).
+    """
+
+    controller: ControllerDescription
+    cost: float
+    start_cost: float
+    arithmetic: str
+    pd: StageResult
+    flc: StageResult
+    finalists: tuple
+    ensemble: Ensemble
+    scenarios: tuple
+    cost_spec: CostSpec
+    plan: SearchPlan
+    options: dict
+    truncated: bool = False
+    seconds: float = field(default=0.0, compare=False)
+
+    @property
+    def history(self) -> tuple:
+        """Convergence history of both stages (PD first)."""
+        return tuple(self.pd.history) + tuple(self.flc.history)
+
+    def to_dict(self) -> dict:
+        return {
+            "controller": self.controller.to_dict(), "cost": self.cost, "start_cost": self.start_cost,
+            "arithmetic": self.arithmetic, "pd": self.pd.to_dict(), "flc": self.flc.to_dict(),
+            "finalists": list(self.finalists), "ensemble": self.ensemble.to_dict(),
+            "scenarios": [s.to_dict() for s in self.scenarios], "cost_spec": self.cost_spec.to_dict(),
+            "plan": self.plan.to_dict(), "options": self.options, "truncated": self.truncated,
+            "seconds": self.seconds,
+        }
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "TuneResult":
+        return cls(
+            controller=ControllerDescription.from_dict(d["controller"]), cost=float(d["cost"]),
+            start_cost=float(d["start_cost"]), arithmetic=str(d["arithmetic"]),
+            pd=StageResult.from_dict(d["pd"]), flc=StageResult.from_dict(d["flc"]),
+            finalists=tuple(d["finalists"]), ensemble=Ensemble.from_dict(d["ensemble"]),
+            scenarios=tuple(Scenario.from_dict(s) for s in d["scenarios"]),
+            cost_spec=CostSpec.from_dict(d["cost_spec"]), plan=SearchPlan.from_dict(d["plan"]),
+            options=dict(d["options"]), truncated=bool(d.get("truncated", False)),
+            seconds=float(d.get("seconds", 0.0)),
+        )
+
+
+def _as_model(model) -> TuningModel:
+    if isinstance(model, TuningModel):
+        return model
+    if isinstance(model, RobotParams):
+        return TuningModel.from_params(model)
+    if isinstance(model, (str, Path)):
+        return load_model(model)
+    raise ParameterError(f"fit() needs a TuningModel, RobotParams or a model file, got {type(model).__name__}")
+
+
+class FlcTuner:
+    """Auto-tuner of the PID-like fuzzy controller.
+
+    Parameters
+    ----------
+    start : str or ControllerDescription
+        ``"paper"``, ``"pd7x7"``, ``"sugeno7x7"``, a controller file, or a description.
+    tune : sequence of str
+        Groups of :data:`~twsbr.tuning.space.TUNE_GROUPS` to tune.
+    against : sequence of str
+        Models of the global search: ``("linear", "nonlinear")`` (default),
+        or only one of them. The result is always verified on the nonlinear model.
+    robust : str or RobustSpec
+        Ensemble (see :func:`twsbr.tuning.ensemble.parse_robust`).
+    scenarios : str or sequence of Scenario
+        Search scenarios (see :func:`twsbr.tuning.scenarios.parse_scenarios`).
+    budget : str or float
+        Wall-time budget of the search (``"60s"``), or None with ``plan``.
+    plan : SearchPlan, optional
+        Explicit generations (overrides ``budget``).
+    seed : int
+        Seed of the search, the confidence-region samples and the sensor noise.
+    workers : int, optional
+        Evaluate generations on a process pool of this size.
+    executor : concurrent.futures.Executor-like, optional
+        Evaluate on this executor instead (e.g. a Dask client's ``get_executor()``).
+    optimizer : {"de", "cmaes"}
+        Global optimizer (see docs/tuning.md for the measured choice).
+    cost : CostSpec, optional
+        Cost weights and constraints (its quantile is taken from ``robust``).
+    horizon : float
+        Simulated seconds per run of the nonlinear search (the linear search uses 60 % of it).
+    final_controller : callable, optional
+        ``final_controller(descriptions) -> Controller`` for ``P`` descriptions
+        on ``P x m`` runs: the arithmetic the finalists are verified with.
+        Default: :func:`twsbr.tuning.final.final_bank` (bit-exact fixed point).
+    progress : callable, optional
+        Called with ``(stage, phase, generation, total, best, elapsed, remaining)``.
+    """
+
+    def __init__(self, *, start="pd7x7", tune=("gains", "mfs"), against=MODELS, robust=None, scenarios=None,
+                 budget="60s", plan: SearchPlan | None = None, seed: int = 1, workers: int | None = None,
+                 executor=None, optimizer: str = "de", cost: CostSpec | None = None, horizon: float = 5.0,
+                 final_controller=None, progress=None):
+        self.start = start
+        self.tune = tune
+        self.against = against
+        self.robust = robust
+        self.scenarios = scenarios
+        self.budget = budget
+        self.plan = plan
+        self.seed = seed
+        self.workers = workers
+        self.executor = executor
+        self.optimizer = optimizer
+        self.cost = cost
+        self.horizon = horizon
+        self.final_controller = final_controller
+        self.progress = progress
+
+    # -- option handling --------------------------------------------------------
+    def _options(self):
+        tune = tuple(self.tune.split(",")) if isinstance(self.tune, str) else tuple(self.tune)
+        tune = tuple(t.strip() for t in tune if t.strip())
+        bad = set(tune) - set(TUNE_GROUPS)
+        if bad:
+            raise ParameterError(f"--tune: unknown group(s) {', '.join(sorted(bad))} (gains, mfs, rules)")
+        against = tuple(self.against.split(",")) if isinstance(self.against, str) else tuple(self.against)
+        against = tuple(a.strip() for a in against if a.strip())
+        if not against or set(against) - set(MODELS):
+            raise ParameterError(f"--against must list linear and/or nonlinear, got {','.join(against)}")
+        robust = self.robust if isinstance(self.robust, RobustSpec) else parse_robust(self.robust)
+        scen = (tuple(self.scenarios) if self.scenarios is not None and not isinstance(self.scenarios, str)
+                else parse_scenarios(self.scenarios))
+        if not (isinstance(self.seed, (int, np.integer)) and not isinstance(self.seed, bool)):
+            raise ParameterError(f"--seed must be an integer, got {self.seed!r}")
+        if not (math.isfinite(self.horizon) and 0.5 <= self.horizon <= 60):
+            raise ParameterError(f"search horizon must be in [0.5, 60] s, got {self.horizon}")
+        cost = self.cost or CostSpec()
+        cost = CostSpec.from_dict({**cost.to_dict(), "quantile": robust.quantile})
+        return tune, against, robust, scen, cost
+
+    # -- the search ---------------------------------------------------------------
+    def fit(self, model) -> TuneResult:
+        """Tune for an identified model.
+
+        Parameters
+        ----------
+        model : TuningModel, RobotParams or path to a ``twsbr.model`` file
+
+        Returns
+        -------
+        TuneResult
+        """
+        t0 = time.perf_counter()
+        model = _as_model(model)
+        tune, against, robust, scen, cost = self._options()
+        start = resolve_start(self.start)
+        seed = int(self.seed)
+        ens = build_ensemble(model, robust, seed=seed)
+        flc_space = FlcSpace(start, tune=tune)
+        pd_space = PdSpace()
+        rate = start.rate
+        steps_nl = int(round(self.horizon * rate))
+        lin_horizon = round(0.6 * self.horizon, 6)
+        runs = len(ens) * len(scen)
+        if self.plan is not None:
+            plan = self.plan
+            budget_s = plan.estimate(runs=runs, steps_linear=int(round(lin_horizon * rate)),
+                                     steps_nonlinear=steps_nl, n_pd=pd_space.n, n_flc=flc_space.n,
+                                     against=against)
+        else:
+            budget_s = parse_budget(self.budget)
+            plan = SearchPlan.from_budget(budget_s, runs=runs, steps_linear=int(round(lin_horizon * rate)),
+                                          steps_nonlinear=steps_nl, n_pd=pd_space.n, n_flc=flc_space.n,
+                                          against=against)
+        deadline = t0 + 1.5 * budget_s + 15.0
+        executor, own_pool = self.executor, None
+        if executor is None and self.workers and int(self.workers) > 1:
+            executor = own_pool = process_pool(int(self.workers))
+        common = dict(plants=ens.params, scenarios=scen, cost=cost, sensors=model.sensors, seed=seed, rate=rate)
+        lin_nominal = model.linear(rate)
+        state = {"truncated": False, "done": 0}
+        total_gens = sum(getattr(plan, f"{s}_{p}") + (1 if p != "polish" else 0)
+                         for s in ("pd", "flc") for p in ("linear", "nonlinear", "polish")
+                         if p == "polish" or p in against)
+
+        def make_cb(stage, phase):
+            def cb(gen: Generation):
+                state["done"] += 1
+                now = time.perf_counter()
+                if self.progress is not None:
+                    el = now - t0
+                    frac = state["done"] / max(total_gens, 1)
+                    rem = el * (1 - frac) / frac if frac > 0 else float("nan")
+                    self.progress(stage, phase, state["done"], total_gens, gen.best, el, rem)
+                if now > deadline:
+                    state["truncated"] = True
+                    raise StopSearch
+            return cb
+
+        def objective(problem):
+            return lambda X: evaluate(problem, X, executor=executor)
+
+        try:
+            pd_stage, _ = self._stage("pd", pd_space, [pd_space.x0()], None, plan, against, common,
+                                      lin_horizon, lin_nominal, objective, make_cb, seed)
+            pd_params = pd_space.parameters(np.asarray(pd_stage.x))
+            x_pd = flc_space.from_pd(pd_params)
+            flc_stage, runners = self._stage("flc", flc_space, [x_pd, flc_space.x0()], 0.08, plan, against,
+                                             common, lin_horizon, lin_nominal, objective, make_cb, seed)
+            # Finalists with the final controller arithmetic.
+            final_factory = self.final_controller
+            if final_factory is None:
+                from twsbr.tuning.final import final_bank as final_factory
+            finals = [np.asarray(flc_stage.x)] + [np.asarray(x) for x in runners]
+            finals = _unique_rows(finals)[: plan.finalists]
+            fin_problem = TuningProblem(_FinalSpace(flc_space, final_factory), model="nonlinear",
+                                        horizon=self.horizon, **common)
+            fin_costs = evaluate(fin_problem, np.vstack(finals + [flc_space.x0()]), executor=executor)
+            start_cost = float(fin_costs[-1])
+            fin_costs = fin_costs[:-1]
+            order = np.argsort(fin_costs, kind="stable")
+            best = finals[int(order[0])]
+        finally:
+            if own_pool is not None:
+                own_pool.shutdown()
+        desc = flc_space.describe(best)
+        desc = desc.replace(name="tuned", notes=f"twsbr tune: start {getattr(start, 'name', start)}, "
+                                                f"tune {','.join(tune)}, seed {seed}")
+        flc_stage = StageResult(flc_stage.name, tuple(float(v) for v in best), float(fin_costs[order[0]]),
+                                flc_space.parameters(best), flc_stage.evaluations, flc_stage.history)
+        pd_stage = StageResult(pd_stage.name, pd_stage.x, pd_stage.cost, pd_params, pd_stage.evaluations,
+                               pd_stage.history)
+        options = {"start": getattr(start, "name", str(self.start)), "tune": list(tune), "against": list(against),
+                   "robust": robust.to_dict(), "seed": seed, "optimizer": self.optimizer, "horizon": self.horizon,
+                   "budget_seconds": budget_s}
+        return TuneResult(controller=desc, cost=float(fin_costs[order[0]]), start_cost=start_cost,
+                          arithmetic=getattr(final_factory, "arithmetic", "fixed"), pd=pd_stage, flc=flc_stage,
+                          finalists=tuple(float(fin_costs[i]) for i in order), ensemble=ens, scenarios=scen,
+                          cost_spec=cost, plan=plan, options=options, truncated=state["truncated"],
+                          seconds=time.perf_counter() - t0)
+
+    def _stage(self, name, space, starts, sigma, plan, against, common, lin_horizon, lin_nominal, objective,
+               make_cb, seed):
+        """Linear search -> nonlinear search -> polish for one space; returns (StageResult, runners-up)."""
+        pop = plan.popsize
+        history: list = []
+        evals = 0
+        x0 = np.vstack(starts)
+        init = None
+        best_x, best_cost = x0[0], math.inf
+        runners = []
+        for phase in ("linear", "nonlinear"):
+            gens = getattr(plan, f"{name}_{phase}")
+            if phase not in against:
+                continue
+            horizon = lin_horizon if phase == "linear" else self.horizon
+            problem = TuningProblem(space, model=phase, horizon=horizon,
+                                    linear_nominal=lin_nominal if phase == "linear" else None, **common)
+            opt = make_optimizer(self.optimizer, generations=gens, popsize=pop,
+                                 init_sigma=sigma if init is None else None)
+            res = opt.minimize(objective(problem), space.n, x0=x0 if init is None else None, init=init,
+                               seed=seed + (0 if phase == "linear" else 7), callback=make_cb(name, phase),
+                               phase=f"{name}/{phase}")
+            history += res.history
+            evals += res.evaluations
+            init = res.population
+            best_x, best_cost = res.x, res.cost
+            runners = list(res.population[1:])
+            if phase == "linear":
+                # Costs on the linear model do not carry over.
+                best_cost = math.inf
+        problem = TuningProblem(space, model="nonlinear", horizon=self.horizon, **common)
+        pol = compass_polish(objective(problem), best_x, None if not math.isfinite(best_cost) else best_cost,
+                             iterations=getattr(plan, f"{name}_polish"), step=0.04,
+                             callback=make_cb(name, "polish"), phase=f"{name}/polish")
+        history += pol.history
+        evals += pol.evaluations
+        result = StageResult(name, tuple(float(v) for v in pol.x), float(pol.cost), space.parameters(pol.x), evals,
+                             tuple(history))
+        return result, runners[:8]
+
+
+def _unique_rows(rows):
+    out = []
+    for r in rows:
+        if not any(np.array_equal(r, o) for o in out):
+            out.append(r)
+    return out
+
+
+class _FinalSpace:
+    """A search space whose population controller is the final arithmetic."""
+
+    def __init__(self, space: FlcSpace, factory):
+        self.space = space
+        self.factory = factory
+        self.n = space.n
+
+    def bank(self, X):
+        return self.factory([self.space.describe(x) for x in np.atleast_2d(X)])
