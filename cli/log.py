@@ -78,17 +78,18 @@ def run(args: argparse.Namespace) -> int:
                     boot_wait=0.2 if device is not None else args.boot_wait, hello_timeout=args.hello_timeout,
                     restart_on_reset=not args.no_restart, wheel_radius=args.wheel_radius,
                     status=None if args.quiet else sys.stderr)
-    previous = None
+    # Ctrl-C and SIGTERM ask the logger to stop between two batches of frames (never in the
+    # middle of writing a chunk); the file is then finished as after --duration.
+    stop = threading.Event()
+    previous = {}
     if threading.current_thread() is threading.main_thread():
-        def _term(signum, frame):
-            raise KeyboardInterrupt
-
-        previous = signal.signal(signal.SIGTERM, _term)
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            previous[sig] = signal.signal(sig, lambda signum, frame: stop.set())
     try:
-        summary = logger.run(args.output)
+        summary = logger.run(args.output, stop=stop, stop_reason="interrupted")
     finally:
-        if previous is not None:
-            signal.signal(signal.SIGTERM, previous)
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
         if device is not None:
             device.stop()
     if args.json:

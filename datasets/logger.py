@@ -293,8 +293,11 @@ class Logger:
         self._send(Start())
 
     # -- main -------------------------------------------------------------------
-    def run(self, path, *, stop: threading.Event | None = None) -> LogSummary:
+    def run(self, path, *, stop: threading.Event | None = None, stop_reason: str = "stopped") -> LogSummary:
         """Log until ``duration``, ``stop``, Ctrl-C or unplug; the file is always finished.
+
+        ``stop`` is checked between batches of frames; ``stop_reason`` is the
+        :attr:`LogSummary.reason` recorded when it ends the run.
 
         Raises
         ------
@@ -435,7 +438,7 @@ class Logger:
                 self.writer.maybe_flush()
                 status(self)
                 if stop is not None and stop.is_set():
-                    reason = "stopped"
+                    reason = stop_reason
                     break
                 if self.stall_timeout is not None and time.monotonic() - last_frame_time > self.stall_timeout:
                     reason = "stalled"

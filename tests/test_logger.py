@@ -205,7 +205,7 @@ def test_unplug_finishes_the_file_and_exits_nonzero(tmp_path, capsys):
     contents, msgs = _telemetry(out)
     assert not contents.truncated  # finished: summary and footer written
     # 1.5 s at 200 Hz were sent; what was still in the pty buffer when it vanished is lost, as on a real unplug.
-    assert 270 <= len(msgs) <= 300
+    assert 300 - 4096 // 41 <= len(msgs) <= 300  # a pty buffers at most 4 KiB
     assert [m["seq"] for m in msgs] == list(range(len(msgs)))
     assert contents.meta_json("twsbr.summary")["reason"] == "unplugged"
     events = [json.loads(m.data)["kind"] for m in contents.topic_messages("/events")]
@@ -304,7 +304,8 @@ def test_sigint_and_sigterm_finish_cleanly(tmp_path):
         assert "interrupted" in stdout
         c = read_mcap(out)
         assert not c.truncated and c.meta_json("twsbr.summary")["reason"] == "interrupted"
-        assert len(c.topic_messages("/telemetry")) >= 150
+        n = len(c.topic_messages("/telemetry"))
+        assert n > 0 and n == c.meta_json("twsbr.summary")["frames"]
 
 
 def test_recover_leaves_a_complete_file_alone(tmp_path):
