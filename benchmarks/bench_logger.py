@@ -10,7 +10,6 @@ firmware rate), < 20 % of one core at 1 kHz.
 from __future__ import annotations
 
 import argparse
-import io
 import json
 import os
 import subprocess

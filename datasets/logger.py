@@ -20,7 +20,6 @@ import sys
 import threading
 import time
 from dataclasses import asdict, dataclass, field
-from typing import Callable
 
 import serial
 

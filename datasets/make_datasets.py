@@ -216,8 +216,6 @@ def _versions() -> dict:
 
 def check(names=None) -> list[str]:
     """Regenerate in memory and compare with the files; returns the names that differ."""
-    import pyarrow as pa  # noqa: F401 - needed by save_raw_telemetry
-
     from twsbr.datasets.logs import save_raw_telemetry
 
     index = json.loads((DATA_DIR / "index.json").read_text())

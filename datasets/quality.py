@@ -169,6 +169,27 @@ def contiguous_segments(t: np.ndarray, *, breaks: np.ndarray | None = None, fact
     return list(zip(starts.tolist(), stops.tolist()))
 
 
+def _smoothed(x: np.ndarray, w: int) -> np.ndarray:
+    """Moving average over ``2 w + 1`` samples (NaN as 0)."""
+    x = np.nan_to_num(np.asarray(x, dtype=float))
+    if w < 1 or x.size < 2 * w + 2:
+        return x
+    k = np.ones(2 * w + 1) / (2 * w + 1)
+    return np.convolve(x, k, mode="same")[w:-w]
+
+
+def _rate_ratio(y: np.ndarray, x: np.ndarray, t: np.ndarray, med: float) -> float:
+    """Scale of ``y`` over the scale of dx/dt, both averaged over ~50 ms (noise-robust)."""
+    w = max(1, int(round(0.025 / med)))
+    d = (x[2 * w:] - x[:-2 * w]) / (t[2 * w:] - t[:-2 * w])
+    ys = _smoothed(y, w)
+    n = min(len(d), len(ys))
+    d, ys = _smoothed(d[:n], 0), ys[:n]
+    good = np.isfinite(d) & np.isfinite(ys)
+    sd = _scale(d[good])
+    return _scale(ys[good]) / sd if sd > 0 else float("nan")
+
+
 def _scale(x: np.ndarray) -> float:
     x = x[np.isfinite(x)]
     if x.size < 10:
@@ -280,7 +301,7 @@ def check_log(df: pd.DataFrame, *, nominal_rate: float | None = None) -> LogQual
             warnings.append(f"|omega| reaches {np.nanmax(np.abs(om)):.3g} rad/s, beyond a 2000 deg/s gyro: "
                             "not rad/s? (pass --units omega=deg/s)")
         if theta is not None and med > 0 and n > 20:
-            ratio = _scale(om) / _scale(np.gradient(np.unwrap(np.nan_to_num(theta)), t))
+            ratio = _rate_ratio(om, np.unwrap(np.nan_to_num(theta)), t, med)
             if np.isfinite(ratio) and (ratio > 8 or ratio < 1 / 8):
                 warnings.append(f"omega is {ratio:.3g} x the rate of change of theta: units disagree "
                                 "(deg vs rad?)")
@@ -291,9 +312,8 @@ def check_log(df: pd.DataFrame, *, nominal_rate: float | None = None) -> LogQual
     if "x" in df and "v" in df and "x" not in absent and "v" not in absent and med > 0 and n > 20:
         x = df["x"].to_numpy(dtype=float)
         v = df["v"].to_numpy(dtype=float)
-        sx = _scale(np.gradient(np.nan_to_num(x), t))
-        if sx > 1e-6:
-            ratio = _scale(v) / sx
+        if _scale(np.diff(np.nan_to_num(x))) > 0:
+            ratio = _rate_ratio(v, np.nan_to_num(x), t, med)
             if np.isfinite(ratio) and (ratio > 8 or ratio < 1 / 8):
                 warnings.append(f"v is {ratio:.3g} x the rate of change of x: units disagree")
         if np.isfinite(x).any() and np.nanmax(np.abs(x)) > 1000:

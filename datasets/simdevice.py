@@ -25,7 +25,6 @@ port path and serves until killed.
 from __future__ import annotations
 
 import argparse
-import math
 import os
 import select
 import socket
@@ -371,11 +370,9 @@ class SimulatedDevice:
             else:
                 os.set_blocking(self._master, False)
             self._run()
-        except BaseException as exc:  # noqa: BLE001 - reported through .error
-            self.error = exc
-        finally:
-            if self._halt.is_set():
-                return
+        except Exception as exc:  # noqa: BLE001 - reported through .error
+            if not self._halt.is_set():
+                self.error = exc
 
     def _run(self) -> None:
         rng = np.random.default_rng(self.faults.seed)

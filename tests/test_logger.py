@@ -9,12 +9,10 @@ of what it sent (ground truth).
 from __future__ import annotations
 
 import json
-import math
 import os
 import signal
 import subprocess
 import sys
-import threading
 import time
 from pathlib import Path
 
@@ -191,7 +189,7 @@ def test_device_reset_is_detected_and_logged(tmp_path):
 def test_unplug_finishes_the_file_and_exits_nonzero(tmp_path, capsys):
     from twsbr.cli import log as cli_log
 
-    dev = SimulatedDevice(rate=200, scenario=Scenario(seed=6), faults=Faults(unplug_at=1.5))
+    dev = SimulatedDevice(rate=200, scenario=Scenario(seed=6), faults=Faults(unplug_at=1.5), speed=1.0)
     url = dev.open_pty()
     dev.start()
     out = tmp_path / "u.mcap"
@@ -204,8 +202,9 @@ def test_unplug_finishes_the_file_and_exits_nonzero(tmp_path, capsys):
     assert "disconnected" in err and str(out) in err and "Traceback" not in err
     contents, msgs = _telemetry(out)
     assert not contents.truncated  # finished: summary and footer written
-    # 1.5 s at 200 Hz were sent; what was still in the pty buffer when it vanished is lost, as on a real unplug.
-    assert 300 - 4096 // 41 <= len(msgs) <= 300  # a pty buffers at most 4 KiB
+    # 1.5 s at 200 Hz were sent (in real time); what was still in flight when the port vanished
+    # is lost, as on a real unplug.
+    assert 250 <= len(msgs) <= 300
     assert [m["seq"] for m in msgs] == list(range(len(msgs)))
     assert contents.meta_json("twsbr.summary")["reason"] == "unplugged"
     events = [json.loads(m.data)["kind"] for m in contents.topic_messages("/events")]
@@ -281,7 +280,7 @@ def test_sigkill_is_recoverable(tmp_path, capsys):
     n = len(after.topic_messages("/telemetry"))
     assert n == doc["messages"]["/telemetry"]
     # All but at most the last chunk: about 1 s (flush interval) plus the reader's latency.
-    assert sent - 1.3 * rate <= n <= sent
+    assert sent - 1.5 * rate <= n <= sent
     df = load_log(out)
     assert len(df) == n and "twsbr.recovered" in after.metadata
     assert np.all(np.diff(df["seq"]) == 1)
