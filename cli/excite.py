@@ -20,7 +20,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "chirp:amp=40,fmin=0.1,fmax=15,period=20")
     parser.add_argument("--rate", type=float, default=200.0, help="control loop rate [Hz] (default 200)")
     parser.add_argument("--band", metavar="LO,HI", help="band to assess [Hz] (default: the signal's own)")
-    parser.add_argument("--plot", metavar="PNG", help="plot the signal and its spectrum to this file")
+    parser.add_argument("--plot", metavar="PNG", nargs="?", const="excite.png",
+                        help="plot the signal and its spectrum to a PNG file (default excite.png)")
     parser.add_argument("-o", "--output", metavar="CSV", help="write one period (tick, t, r) as CSV")
     parser.add_argument("--json", action="store_true", help="print the report as one JSON document")
 

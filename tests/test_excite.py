@@ -130,7 +130,7 @@ def test_spec_errors():
         multisine(100, rate=200, fmin=0.5, fmax=1.5)  # resolution 2 Hz: no tone in the band
 
 
-def test_cli_excite_json_and_plot(tmp_path, capsys):
+def test_cli_excite_json_and_plot(tmp_path, capsys, monkeypatch):
     from twsbr.cli import excite
 
     p = argparse.ArgumentParser()
@@ -149,3 +149,6 @@ def test_cli_excite_json_and_plot(tmp_path, capsys):
     assert "crest factor 1.000" in out and "0.5 - 10 Hz" in out
     with pytest.raises(ParameterError):
         excite.run(p.parse_args(["prbs", "--band", "3"]))
+    monkeypatch.chdir(tmp_path)
+    assert excite.run(p.parse_args(["chirp:amp=20", "--plot"])) == 0
+    assert (tmp_path / "excite.png").read_bytes()[:4] == b"\x89PNG"
