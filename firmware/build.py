@@ -15,7 +15,7 @@ from pathlib import Path
 from twsbr.errors import ToolchainError
 from twsbr.firmware.toolchain import find_toolchain
 
-__all__ = ["BuildResult", "build_sketch", "build_host", "build_harness", "elf_size", "FLASH_LIMIT", "RAM_LIMIT"]
+__all__ = ["BuildResult", "build_sketch", "build_host", "build_avr_driver", "build_harness", "elf_size", "FLASH_LIMIT", "RAM_LIMIT"]
 
 #: Limits of the issue: flash <= 24 KB (the UNO has 32 KB, 0.5 KB of it the bootloader), static RAM <= 1 KB.
 FLASH_LIMIT = 24 * 1024
@@ -95,8 +95,10 @@ def build_sketch(folder, *, method: str = "make", jobs: int = 2) -> BuildResult:
         hexf = folder / "build" / f"{name}.hex"
     elif method == "arduino-mk":
         _run(["make", f"-j{jobs}", "-f", "Makefile.arduino"], folder, f"arduino-mk build of {name}")
-        elf = folder / "build-arduino" / f"{name}.elf"
-        hexf = folder / "build-arduino" / f"{name}.hex"
+        # arduino-mk names the image after the folder, with a trailing "_"
+        elfs = sorted((folder / "build-arduino").glob("*.elf"))
+        elf = elfs[0] if elfs else folder / "build-arduino" / f"{name}.elf"
+        hexf = elf.with_suffix(".hex")
     else:
         raise ValueError(f"unknown build method {method!r}")
     if not elf.is_file():

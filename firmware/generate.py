@@ -44,6 +44,7 @@ __all__ = [
     "derived_constants",
     "write_sketch",
     "SKETCH_STATIC_FILES",
+    "atan_table",
 ]
 
 #: Default pin map (Arduino UNO pin numbers) of the OSOYOO balance shield's
@@ -262,6 +263,16 @@ def _template(*parts: str) -> str:
     return resources.files("twsbr.firmware").joinpath("templates", *parts).read_text(encoding="utf-8")
 
 
+def atan_table() -> list[int]:
+    """``round(atan(i / 128) * 2^24)``, i = 0..128 (the firmware's atan2 table)."""
+    return [int(round(math.atan(i / 128) * 2**24)) for i in range(129)]
+
+
+def _atan_table() -> str:
+    vals = atan_table()
+    return "\n".join(", ".join(f"{v}L" for v in vals[i:i + 8]) + "," for i in range(0, 129, 8)) + "\n"
+
+
 def _sin_table() -> str:
     vals = [int(round(32767 * math.sin(math.pi / 2 * j / 256))) for j in range(257)]
     return "\n".join(", ".join(str(v) for v in vals[i:i + 12]) + "," for i in range(0, 257, 12)) + "\n"
@@ -473,6 +484,7 @@ def write_sketch(out_dir, core, cfg: FirmwareConfig, *, source: Mapping[str, Any
     for fname in SKETCH_STATIC_FILES:
         files[fname] = _template("sketch", fname)
     files["twsbr_config.h"] = _config_header(cfg, core, consts, h, exc_defines)
+    files["twsbr_atan_table.h"] = "/* round(atan(i / 128) * 2^24), i = 0..128 */\n" + _atan_table()
     files["twsbr_sin_table.h"] = "/* sin(pi/2 j/256) in Q15 (32767 = 1), j = 0..256 */\n" + _sin_table()
     files["twsbr_excite_table.h"] = ("#ifndef TWSBR_EXCITE_TABLE_H\n#define TWSBR_EXCITE_TABLE_H\n#include <stdint.h>\n"
                                      '#include "twsbr_pgm.h"\n' + ms_table + "#endif\n")

@@ -273,14 +273,30 @@ static int motor_cmd(int m)
 
 /* ------------------------------------------------------------------ */
 /* encoders                                                             */
+/* The encoders drive their pins: declare them "external" so that simavr's
+ * pull-up model (which re-raises every input pin whose PORT bit is set on
+ * each PORT/DDR write) reports the driven level instead of 1. */
+static uint8_t ext_mask[3], ext_value[3]; /* ports B, C, D */
+
+static void drive_pin(int pin, int level)
+{
+	if (pin < 0) return;
+	char port = pin_port(pin);
+	int i = port - 'B', b = pin_bit(pin);
+	ext_mask[i] |= (uint8_t)(1 << b);
+	if (level) ext_value[i] |= (uint8_t)(1 << b);
+	else ext_value[i] &= (uint8_t)~(1 << b);
+	avr_ioport_external_t ext = {.name = port, .mask = ext_mask[i], .value = ext_value[i]};
+	avr_ioctl(avr, AVR_IOCTL_IOPORT_SET_EXTERNAL(port), &ext);
+	avr_raise_irq(avr_io_getirq(avr, AVR_IOCTL_IOPORT_GETIRQ(port), b), level);
+}
+
 static void enc_set_pins(enc_t *e)
 {
 	static const int ga[4] = {0, 1, 1, 0}, gb[4] = {0, 0, 1, 1};
 	int ph = (int)(((e->q % 4) + 4) % 4);
-	if (e->pin_a >= 0)
-		avr_raise_irq(avr_io_getirq(avr, AVR_IOCTL_IOPORT_GETIRQ(pin_port(e->pin_a)), pin_bit(e->pin_a)), ga[ph]);
-	if (e->pin_b >= 0)
-		avr_raise_irq(avr_io_getirq(avr, AVR_IOCTL_IOPORT_GETIRQ(pin_port(e->pin_b)), pin_bit(e->pin_b)), gb[ph]);
+	drive_pin(e->pin_a, ga[ph]);
+	drive_pin(e->pin_b, gb[ph]);
 }
 
 static avr_cycle_count_t enc_timer(struct avr_t *a, avr_cycle_count_t when, void *param)

@@ -12,6 +12,7 @@
  *   'a' acc[3] gyro[3] enc_l enc_r imu_ok imu_status overrun
  *                            -> pwm r theta_tel theta omega speed u (int16), flags motors_on
  *                               n_events, 4 x (code u8, value int16)   twsbr_app_step
+ *   'm'                      empty marker pair (AVR: measures the markers' own cycles)
  *   'q'                      end
  */
 #include <stdint.h>
@@ -76,6 +77,10 @@ int main(void)
 			put16(u);
 			break;
 		}
+		case 'm': /* an empty marker pair: the cost of the markers themselves */
+			TWSBR_MARK(0x0A);
+			TWSBR_MARK(0x0B);
+			break;
 		case 'i':
 			twsbr_app_init(&app);
 			break;

@@ -4,7 +4,7 @@
  * Hardware side only: MPU-6050 over Wire (400 kHz, 14-byte burst read with a
  * timeout), encoder edges in pin-change interrupts, the TB6612FNG (direction
  * pins, PWM, standby), the 200 Hz tick from Timer2, the watchdog and the
- * serial protocol of docs/protocol.md. Everything computed per tick is in
+ * serial protocol of docs/protocol.md (own UART0 driver, 500000 baud). Everything computed per tick is in
  * the portable C files (twsbr_app.c, twsbr_control.c), which a PC compiles
  * and tests bit for bit against twsbr's Python reference.
  *
@@ -76,6 +76,68 @@ static void enc_pin(uint8_t i, uint8_t pa, uint8_t pb)
 	enc_a_last[i] = (*enc_a_in[i] & enc_a_mask[i]) != 0;
 	*digitalPinToPCMSK(pa) |= _BV(digitalPinToPCMSKbit(pa));
 	*digitalPinToPCICR(pa) |= _BV(digitalPinToPCICRbit(pa));
+}
+
+/* ---- UART0: a small interrupt-driven driver (instead of Serial: a frame is
+ * queued in ~25 cycles a byte, and the 128-byte buffer holds three frames) ---- */
+#define TX_SIZE 128
+#define RX_SIZE 64
+static volatile uint8_t tx_buf[TX_SIZE], rx_buf[RX_SIZE];
+static volatile uint8_t tx_head, tx_tail, rx_head, rx_tail;
+
+ISR(USART_UDRE_vect)
+{
+	uint8_t t = tx_tail;
+	if (t != tx_head) {
+		UDR0 = tx_buf[t];
+		tx_tail = t = (uint8_t)((t + 1) & (TX_SIZE - 1));
+	}
+	if (t == tx_head) UCSR0B &= (uint8_t)~_BV(UDRIE0);
+}
+
+ISR(USART_RX_vect)
+{
+	uint8_t c = UDR0, n = (uint8_t)((rx_head + 1) & (RX_SIZE - 1));
+	if (n != rx_tail) {
+		rx_buf[rx_head] = c;
+		rx_head = n;
+	}
+}
+
+static void uart_begin(uint32_t baud)
+{
+	UCSR0A = _BV(U2X0);
+	UBRR0 = (uint16_t)((F_CPU / 8 + baud / 2) / baud - 1); /* 500000 baud: UBRR0 = 3, exact */
+	UCSR0C = _BV(UCSZ01) | _BV(UCSZ00);                    /* 8N1 */
+	UCSR0B = _BV(RXEN0) | _BV(TXEN0) | _BV(RXCIE0);
+}
+
+static uint8_t uart_free(void) { return (uint8_t)((tx_tail - tx_head - 1) & (TX_SIZE - 1)); }
+
+static void uart_write(const uint8_t *b, uint8_t n)
+{
+	uint8_t h = tx_head;
+	for (uint8_t i = 0; i < n; i++) {
+		uint8_t next = (uint8_t)((h + 1) & (TX_SIZE - 1));
+		if (next == tx_tail) { /* full: start the transmitter and wait (events, HELLO only) */
+			tx_head = h;
+			UCSR0B |= _BV(UDRIE0);
+			while (next == tx_tail) {}
+		}
+		tx_buf[h] = b[i];
+		h = next;
+	}
+	tx_head = h;
+	UCSR0B |= _BV(UDRIE0);
+}
+
+static int16_t uart_read(void)
+{
+	uint8_t t = rx_tail;
+	if (t == rx_head) return -1;
+	uint8_t c = rx_buf[t];
+	rx_tail = (uint8_t)((t + 1) & (RX_SIZE - 1));
+	return c;
 }
 
 /* ---- 200 Hz tick: Timer2 CTC at 1 kHz, every (1000 / rate)-th interrupt ---- */
@@ -176,7 +238,7 @@ static uint8_t wire_buf[TWSBR_MAX_WIRE + 4];
 static void send_payload(uint8_t *payload, uint8_t len)
 {
 	uint8_t n = twsbr_frame_encode(payload, len, wire_buf);
-	Serial.write(wire_buf, n);
+	uart_write(wire_buf, n);
 }
 
 static void send_hello(void)
@@ -275,8 +337,9 @@ static void handle_frame(const uint8_t *p, uint8_t len)
 
 static void serial_poll(void)
 {
-	while (Serial.available() > 0) {
-		int8_t n = twsbr_rx_feed(&rx, (uint8_t)Serial.read());
+	int16_t c;
+	while ((c = uart_read()) >= 0) {
+		int8_t n = twsbr_rx_feed(&rx, (uint8_t)c);
 		if (n >= 2) handle_frame(rx.payload, (uint8_t)n);
 	}
 }
@@ -292,7 +355,7 @@ void setup(void)
 	pinMode(TWSBR_PIN_PWMA, OUTPUT);
 	pinMode(TWSBR_PIN_PWMB, OUTPUT);
 	motors(0, 0);
-	Serial.begin(TWSBR_BAUD);
+	uart_begin(TWSBR_BAUD);
 	twsbr_rx_init(&rx);
 	twsbr_app_init(&app);
 	Wire.begin();
@@ -332,7 +395,9 @@ void loop(void)
 	TWSBR_MARK(0x02);
 	uint32_t t_us = micros();
 
+	TWSBR_MARK(0x0C);
 	uint8_t e = imu_configured ? mpu_read(in.acc, in.gyro) : 0xFF;
+	TWSBR_MARK(0x0D);
 	in.imu_ok = e == 0;
 	in.imu_status = e;
 	if (e && e != 0xFF) imu_configured = 0;
@@ -342,16 +407,22 @@ void loop(void)
 	in.enc_r = enc_count[1];
 	SREG = s;
 
+	TWSBR_MARK(0x08);
 	twsbr_app_step(&app, &in, &out);
+	TWSBR_MARK(0x09);
+	TWSBR_MARK(0x0E);
 	motors(out.pwm, out.motors_on);
+	TWSBR_MARK(0x0F);
 
+	TWSBR_MARK(0x10);
 	for (uint8_t i = 0; i < out.n_events; i++) send_event(out.ev_code[i], out.ev_value[i], t_us);
 	if (app.streaming) {
-		if (Serial.availableForWrite() >= 41) send_telemetry(t_us);
+		if (uart_free() >= 41) send_telemetry(t_us); /* else skip: the host sees a seq gap */
 	} else if (++hello_ticks >= TWSBR_RATE_HZ) {
 		hello_ticks = 0;
 		send_hello();
 	}
+	TWSBR_MARK(0x11);
 	if (out.flags & TWSBR_F_I2C_ERROR) imu_configured = mpu_configure() == 0; /* re-initialise after a failure */
 	seq++;
 	wdt_reset();

@@ -5,40 +5,41 @@
 #include "twsbr_pgm.h"
 
 #define HALF_PI_U 26353589L  /* round(pi/2 * 2^24) */
+#define PI_U 52707179L       /* round(pi * 2^24) */
 #define TH_LIMIT_U 53687091L /* 3.2 rad: clamp of the estimate */
 
-static const int32_t atan_u[16] TWSBR_PROGMEM = {13176795L, 7778716L, 4110060L, 2086331L, 1047214L, 524117L,
-	262123L, 131069L, 65536L, 32768L, 16384L, 8192L, 4096L, 2048L, 1024L, 512L};
+/* round(atan(i / 128) * 2^24), i = 0..128 */
+static const int32_t atan_table[129] TWSBR_PROGMEM = {
+#include "twsbr_atan_table.h"
+};
 
 static int32_t rd_atan(uint8_t i)
 {
 #ifdef __AVR__
-	return (int32_t)pgm_read_dword(&atan_u[i]);
+	return (int32_t)pgm_read_dword(&atan_table[i]);
 #else
-	return atan_u[i];
+	return atan_table[i];
 #endif
+}
+
+/* atan(t / 2^15) [2^-24 rad] for t in [0, 2^15]: table and linear interpolation */
+static int32_t atan_q15(int32_t t)
+{
+	uint8_t i = (uint8_t)(t >> 8), f = (uint8_t)(t & 255);
+	int32_t lo = rd_atan(i);
+	if (i >= 128) return lo;
+	int32_t hi = rd_atan(i + 1);
+	return lo + (((hi - lo) * f + 128) >> 8);
 }
 
 int32_t twsbr_atan2(int16_t y, int16_t x)
 {
 	if (x == 0 && y == 0) return 0;
-	int32_t X = (int32_t)x * 8192L, Y = (int32_t)y * 8192L, z = 0, t;
-	if (X < 0) {
-		if (Y >= 0) {
-			t = X; X = Y; Y = -t; z = HALF_PI_U;
-		} else {
-			t = X; X = -Y; Y = t; z = -HALF_PI_U;
-		}
-	}
-	for (uint8_t i = 0; i < 16; i++) {
-		int32_t xs = X >> i, ys = Y >> i;
-		if (Y > 0) {
-			X += ys; Y -= xs; z += rd_atan(i);
-		} else {
-			X -= ys; Y += xs; z -= rd_atan(i);
-		}
-	}
-	return z;
+	int32_t ax = x < 0 ? -(int32_t)x : x, ay = y < 0 ? -(int32_t)y : y, a;
+	if (ay <= ax) a = atan_q15(((ay << 15) + ax / 2) / ax);
+	else a = HALF_PI_U - atan_q15(((ax << 15) + ay / 2) / ay);
+	if (x < 0) a = PI_U - a;
+	return y < 0 ? -a : a;
 }
 
 static int16_t sat16(int32_t v) { return v > 32767 ? 32767 : v < -32768 ? -32768 : (int16_t)v; }
@@ -73,6 +74,7 @@ void twsbr_app_init(twsbr_app_t *a)
 	a->saturated_prev = 0;
 	a->count = 0;
 	a->gyro_sum = 0;
+	a->acc_sum[0] = a->acc_sum[1] = 0;
 	a->bias = 0;
 	a->th = 0;
 	a->enc_prev = 0;
@@ -124,6 +126,7 @@ void twsbr_app_step(twsbr_app_t *a, const twsbr_in_t *in, twsbr_out_t *o)
 			a->state = TWSBR_S_CALIB; /* the fault came before calibration finished */
 			a->count = 0;
 			a->gyro_sum = 0;
+			a->acc_sum[0] = a->acc_sum[1] = 0;
 			goto cut;
 		}
 		if (abs32(a->th) < TWSBR_FALL_U) go_running(a);
@@ -131,14 +134,18 @@ void twsbr_app_step(twsbr_app_t *a, const twsbr_in_t *in, twsbr_out_t *o)
 		denc = 0;
 	}
 	if (a->state == TWSBR_S_CALIB) {
+		/* robot held still: average the gyro (bias) and the accelerometer (initial tilt) */
 		a->gyro_sum += g;
+		a->acc_sum[0] += TWSBR_TILT_NUM_SIGN * in->acc[TWSBR_TILT_NUM_AXIS];
+		a->acc_sum[1] += TWSBR_TILT_DEN_SIGN * in->acc[TWSBR_TILT_DEN_AXIS];
 		if (++a->count < TWSBR_CALIB_N) goto cut;
 		a->bias = (int16_t)div_round(a->gyro_sum, TWSBR_CALIB_N);
 		a->calibrated = 1;
-		a->th = tilt_acc(in->acc);
+		a->th = twsbr_atan2((int16_t)div_round(a->acc_sum[0], TWSBR_CALIB_N),
+			(int16_t)div_round(a->acc_sum[1], TWSBR_CALIB_N));
 		if (abs32(a->th) < TWSBR_FALL_U) go_running(a);
 		else a->state = TWSBR_S_FALLEN, a->count = 0;
-		denc = 0;
+		goto cut; /* control starts with the next tick */
 	}
 
 	/* complementary filter, 2^-24 rad */

@@ -60,6 +60,7 @@ typedef struct {
 	uint8_t saturated_prev;
 	uint16_t count;   /* calibration samples / still ticks / good reads */
 	int32_t gyro_sum;
+	int32_t acc_sum[2]; /* calibration: sums of the tilt axes */
 	int16_t bias;
 	int32_t th;       /* tilt estimate [2^-24 rad] */
 	int32_t enc_prev;
@@ -68,7 +69,7 @@ typedef struct {
 
 void twsbr_app_init(twsbr_app_t *a);
 void twsbr_app_step(twsbr_app_t *a, const twsbr_in_t *in, twsbr_out_t *o);
-/* atan2(y, x) [2^-24 rad], CORDIC, exact integer arithmetic */
+/* atan2(y, x) [2^-24 rad]: one division and a 129-entry table, exact integer arithmetic */
 int32_t twsbr_atan2(int16_t y, int16_t x);
 
 #ifdef __cplusplus

@@ -1,0 +1,260 @@
+"""Processor-in-the-loop: the complete, unmodified sketch in simavr, closed around the Python plant.
+
+One plant model: :class:`twsbr.plant.simulate.Simulator` steps the robot
+and its sensors; the harness runs the sketch's ELF on a simulated
+ATmega328P with the emulated MPU-6050 on its TWI bus and the encoders on its
+pins; the motor command read back from the chip's timers and TB6612FNG pins
+drives the plant. Per tick (see ``docs/firmware.md``, "Processor in the loop"):
+
+1. the harness runs the chip to the end of tick ``k`` (cycle marker); the
+   PWM and direction pins then hold the command ``u_k``;
+2. the simulator integrates the plant over ``[t_k, t_k+1]`` with ``u_k``
+   (zero-order hold, as in the Python simulation) and samples the sensors at
+   ``t_k+1``;
+3. the raw accelerometer/gyro counts go into the MPU-6050's data registers,
+   and the encoders are driven to the new counts with edges spread evenly
+   over the time left before tick ``k+1`` starts.
+
+Before the run the robot is held still at its initial tilt for the
+firmware's calibration (``calib_samples`` ticks: gyro bias and initial tilt);
+the first tick after it is ``t = 0`` of the Python simulation it is
+compared with, whose filter also starts from the held robot's tilt.
+"""
+
+from __future__ import annotations
+
+import os
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from twsbr.datasets.protocol import Deframer, Event, Hello, Start, Telemetry, encode_frame
+from twsbr.errors import ToolchainError
+from twsbr.firmware.harness import FAULT_NACK, FAULT_NONE, FAULT_RESET, F_CPU, Harness
+from twsbr.plant.control import Controller, Measurements
+from twsbr.plant.params import RobotParams
+from twsbr.plant.scenario import Scenario
+from twsbr.plant.sensors import SensorConfig, imu_raw
+from twsbr.plant.simulate import Simulator
+
+__all__ = ["CoreController", "PilResult", "run_pil", "FAULT_NACK", "FAULT_RESET"]
+
+
+class CoreController(Controller):
+    """A control core's bit-exact Python reference as a :class:`~twsbr.plant.control.Controller`.
+
+    The simulator's float measurements are rounded to the core's input LSBs
+    (saturated to int16), as the firmware's fixed-point front end does.
+    """
+
+    def __init__(self, core):
+        self.core = core
+        self.rate = 200.0
+
+    def reset(self, batch: int) -> None:
+        self.ref = self.core.reference()
+        self.ref.reset()
+
+    def step(self, meas: Measurements) -> np.ndarray:
+        q = lambda x, lsb: np.clip(np.rint(np.asarray(x) / lsb), -32768, 32767).astype(np.int64)  # noqa: E731
+        u = self.ref.step(q(meas.theta, self.core.theta_lsb), q(meas.omega, self.core.omega_lsb),
+                          q(meas.speed, self.core.speed_lsb))
+        return np.asarray(u, dtype=float)
+
+
+@dataclass
+class PilResult:
+    """A processor-in-the-loop run, one entry per control tick after the calibration.
+
+    Attributes
+    ----------
+    t : ndarray (N,)
+        Time since the end of the calibration [s].
+    state : ndarray (N, 4)
+        True plant state ``[x, theta, v, omega]`` at each tick.
+    pwm : ndarray (N,)
+        Command the simulated TB6612FNG applied (read back from the chip).
+    stby : ndarray (N,)
+        Standby pin (1 = motors enabled).
+    tick_cycles, ctrl_cycles : ndarray (N,)
+        Exact cycles of the whole tick and of ``twsbr_control_step`` (0 when not called).
+    inputs : list
+        What the firmware was fed at each tick (acc, gyro, enc).
+    telemetry : list of Telemetry
+        Frames decoded from the simulated UART (all ticks, calibration included).
+    events : list of Event
+        EVENT frames decoded from the UART.
+    hellos : list of Hello
+    calib_ticks : int
+        Ticks spent in the start-up calibration before ``t = 0``.
+    resets : int
+        Chip resets seen (watchdog).
+    uart : bytes
+        Everything the firmware sent.
+    """
+
+    t: np.ndarray
+    state: np.ndarray
+    pwm: np.ndarray
+    stby: np.ndarray
+    tick_cycles: np.ndarray
+    ctrl_cycles: np.ndarray
+    inputs: list
+    telemetry: list
+    events: list
+    hellos: list
+    calib_ticks: int
+    resets: int
+    uart: bytes = b""
+    registers: dict = field(default_factory=dict)
+
+    @property
+    def theta(self) -> np.ndarray:
+        return self.state[:, 1]
+
+    def telemetry_by_tick(self) -> dict:
+        """Telemetry frames indexed by tick since ``t = 0`` (the boot tick counter minus the calibration)."""
+        out = {}
+        for f in self.telemetry:
+            out[f.seq - self.calib_ticks] = f
+        return out
+
+
+def _held_reading(sim: Simulator, theta0: float, rng, sensors: SensorConfig, params: RobotParams):
+    """Raw readings of the robot held still at ``theta0`` (no acceleration), fresh noise each tick."""
+    acc, gyro = imu_raw([theta0], [0.0], [0.0], [0.0], imu_height=sensors.imu_height,
+                        gyro_bias=float(sim.gyro_bias[0]), accel_offset=float(sim.accel_offset[0]),
+                        accel_noise=sensors.accel_noise, gyro_noise=sensors.gyro_noise, rng=rng, g=params.g)
+    return [int(v) for v in acc[0]], [int(v) for v in gyro[0]]
+
+
+def run_pil(elf, cfg, *, params: RobotParams | None = None, scenario: Scenario | None = None,
+            sensors: SensorConfig | None = None, duration: float = 10.0, faults=(), hold=(),
+            start: bool = True, serial_port: int | None = None, freeze_on_fall: bool = True,
+            fall_angle: float = math.pi / 2, seed: int = 0, harness_exe=None) -> PilResult:
+    """Run the sketch in the loop for ``duration`` seconds after its calibration.
+
+    Parameters
+    ----------
+    elf : path-like
+        The sketch's firmware image (``build_sketch(...).elf``).
+    cfg : FirmwareConfig
+        Its configuration (pin map, calibration length).
+    params, scenario, sensors :
+        The plant (defaults: default robot, 0.1 rad initial tilt, default sensors).
+    duration : float
+        Simulated time after the calibration [s].
+    faults : sequence of (t_start, t_end, mode)
+        I2C faults: ``FAULT_NACK`` (device off the bus from t_start to t_end)
+        or ``FAULT_RESET`` (the MPU-6050 resets at t_start: registers back to
+        power-on, asleep; t_end is ignored).
+    hold : sequence of (t_start, t_end)
+        A hand holds the robot upright and still (state forced to
+        ``[x, 0, 0, 0]``) over these intervals.
+    start : bool
+        Send the protocol's START right after boot (TELEMETRY every tick).
+    serial_port : int, optional
+        File descriptor of a pty master: the UART bytes go there and host
+        bytes read from it go to the chip (so the host logger can run on the
+        slave side); without it, START is injected directly.
+    freeze_on_fall, fall_angle :
+        Passed to the simulator (default: keep simulating past 45 deg so the
+        firmware's cut-off can be observed).
+    seed : int
+        Seed of the calibration-phase gyro noise.
+    """
+    params = params or RobotParams()
+    scenario = scenario if scenario is not None else Scenario(tilt=0.1)
+    sensors = sensors or SensorConfig()
+    sim = Simulator(params, None, scenario=scenario, sensors=sensors, rate=cfg.rate, full_raw=True,
+                    freeze_on_fall=freeze_on_fall, fall_angle=fall_angle)
+    rng = np.random.default_rng(seed)
+    period = F_CPU // cfg.rate
+    calib = int(cfg.calib_samples)
+    n_run = int(round(duration * cfg.rate))
+    deframer = Deframer()
+    frames = []
+    uart = bytearray()
+
+    meas0 = sim.measure()
+    enc0 = int(meas0.enc[0])
+    out_t, out_state, out_pwm, out_stby, out_tick, out_ctrl, inputs = [], [], [], [], [], [], []
+    fault_mode = FAULT_NONE
+    with Harness(elf, pins=cfg.harness_pins, exe=harness_exe) as h:
+        theta0 = float(sim.state[0][1])
+        acc, gyro = _held_reading(sim, theta0, rng, sensors, params)
+        h.set_imu(acc, gyro)
+        boot = h.run(40 * period)  # setup() (100 ms MPU reset wait) and the first tick
+        if boot.reason != "tick":
+            raise ToolchainError(f"the sketch did not reach its first tick ({boot.reason} at cycle {boot.cycle})")
+        replies = [boot]
+        if start and serial_port is None:
+            h.uart_send(encode_frame(Start()))
+        tick = 0  # firmware tick index of the reply just received
+        k = -calib  # simulation tick of that reply (0 = first control tick)
+        while k < n_run:
+            reply = replies[-1]
+            uart += reply.uart
+            frames.extend(deframer.feed(reply.uart))
+            if serial_port is not None:
+                if reply.uart:
+                    os.write(serial_port, reply.uart)
+                try:
+                    host = os.read(serial_port, 4096)
+                except BlockingIOError:
+                    host = b""
+                h.uart_send(host)
+            if reply.reason != "tick":
+                raise ToolchainError(f"firmware stopped ticking ({reply.reason} at cycle {reply.cycle})")
+            if k >= 0:
+                if reply.pwm_l != reply.pwm_r:
+                    raise ToolchainError(f"left and right PWM differ: {reply.pwm_l} vs {reply.pwm_r}")
+                out_t.append(k / cfg.rate)
+                out_state.append(sim.state[0])
+                out_pwm.append(reply.pwm_l)
+                out_stby.append(reply.stby)
+                out_tick.append(reply.tick_cycles)
+                out_ctrl.append(reply.ctrl_cycles)
+                sim.advance(float(reply.pwm_l))
+                t_next = (k + 1) / cfg.rate
+                for a, b in hold:
+                    if a <= t_next < b:
+                        sim.Y[:, 0] = [sim.Y[0, 0], 0.0, 0.0, 0.0]
+                meas = sim.measure()
+                acc = [int(v) for v in meas.accel_raw[0]]
+                gyro = [int(v) for v in meas.gyro_raw[0]]
+                enc = int(meas.enc[0]) - enc0
+            elif k == -1:
+                # the next tick is the first control tick: the robot is let go, t = 0
+                acc, gyro = [int(v) for v in meas0.accel_raw[0]], [int(v) for v in meas0.gyro_raw[0]]
+                enc = 0
+            else:
+                acc, gyro = _held_reading(sim, theta0, rng, sensors, params)
+                enc = 0
+            t_next = (k + 1) / cfg.rate
+            mode = FAULT_NONE
+            for a, b, m in faults:
+                if m == FAULT_NACK and a <= t_next < b:
+                    mode = FAULT_NACK
+                if m == FAULT_RESET and k / cfg.rate < a <= t_next:
+                    h.fault(FAULT_RESET)
+            if mode != fault_mode:
+                h.fault(mode)
+                fault_mode = mode
+            h.set_imu(acc, gyro)
+            span = reply.tick_start + period - reply.cycle - 4000
+            h.move_encoders(enc, enc, max(span, 1000))
+            inputs.append({"k": k + 1, "acc": acc, "gyro": gyro, "enc": enc, "fault": mode})
+            replies.append(h.run(3 * period))
+            replies = replies[-2:]
+            tick += 1
+            k += 1
+        regs = h.registers()
+    telemetry = [f for f in frames if isinstance(f, Telemetry)]
+    events = [f for f in frames if isinstance(f, Event)]
+    hellos = [f for f in frames if isinstance(f, Hello)]
+    return PilResult(t=np.array(out_t), state=np.array(out_state), pwm=np.array(out_pwm), stby=np.array(out_stby),
+                     tick_cycles=np.array(out_tick), ctrl_cycles=np.array(out_ctrl), inputs=inputs,
+                     telemetry=telemetry, events=events, hellos=hellos, calib_ticks=calib,
+                     resets=replies[-1].resets, uart=bytes(uart), registers=regs)
