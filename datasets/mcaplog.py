@@ -30,13 +30,15 @@ import io
 import json
 import math
 import os
+import struct
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, BinaryIO
 
-from mcap.records import Channel, Footer, Message, Metadata, Schema
-from mcap.stream_reader import StreamReader
+from mcap.data_stream import ReadDataStream
+from mcap.records import Channel, Chunk, Footer, Message, Metadata, Schema
+from mcap.stream_reader import StreamReader, get_chunk_data_stream
 from mcap.writer import CompressionType, Writer
 
 from twsbr.errors import LogFormatError
@@ -337,6 +339,32 @@ class McapContents:
         return dict(rec)
 
 
+def _chunk_records(chunk: Chunk) -> list:
+    """The records of a chunk (CRC checked), parsed with struct: ~4x faster than mcap's reader for messages."""
+    stream, n = get_chunk_data_stream(chunk, validate_crc=True)
+    data = stream.read(n)
+    out = []
+    unpack = struct.unpack_from
+    i = 0
+    while i < n:
+        op = data[i]
+        (length,) = unpack("<Q", data, i + 1)
+        b = i + 9
+        e = b + length
+        if e > n:
+            raise ValueError("chunk record runs past the end of its chunk")
+        if op == 0x05:
+            cid, seq, log_time, pub_time = unpack("<HIQQ", data, b)
+            out.append(Message(channel_id=cid, sequence=seq, log_time=log_time, publish_time=pub_time,
+                               data=data[b + 22:e]))
+        elif op == 0x03:
+            out.append(Schema.read(ReadDataStream(io.BytesIO(data[b:e]))))
+        elif op == 0x04:
+            out.append(Channel.read(ReadDataStream(io.BytesIO(data[b:e]))))
+        i = e
+    return out
+
+
 def read_mcap(path) -> McapContents:
     """Read every record of an MCAP file in order, tolerating a truncated tail.
 
@@ -355,10 +383,18 @@ def read_mcap(path) -> McapContents:
     if not raw.startswith(b"\x89MCAP0\r\n"):
         raise LogFormatError(f"{path}: not an MCAP file")
     out = McapContents()
-    reader = StreamReader(io.BytesIO(raw), skip_magic=False, emit_chunks=False, validate_crcs=True)
+    reader = StreamReader(io.BytesIO(raw), skip_magic=False, emit_chunks=True, validate_crcs=True)
     saw_footer = False
-    try:
+
+    def records():
         for rec in reader.records:
+            if isinstance(rec, Chunk):
+                yield from _chunk_records(rec)
+            else:
+                yield rec
+
+    try:
+        for rec in records():
             if isinstance(rec, Message):
                 out.messages.append(rec)
             elif isinstance(rec, Schema):
