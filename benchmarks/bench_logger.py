@@ -106,7 +106,7 @@ def bench_load(tmp: Path) -> dict:
     d2 = load_log(data_file("prbs"))
     dt_pq = time.perf_counter() - t0
     return {"mcap_rows": len(df), "mcap_rows_per_s": len(df) / dt, "peer_pandas_read_csv_rows_per_s": len(df) / dt_csv,
-            "ratio_vs_read_csv": dt_csv / dt, "bundled_parquet_rows_per_s": len(d2) / dt_pq}
+            "ratio_vs_read_csv": dt_csv / dt, "bundled_table_rows_per_s": len(d2) / dt_pq}
 
 
 def main(argv=None) -> int:
@@ -137,7 +137,7 @@ def main(argv=None) -> int:
           f"ratio {w['ratio_vs_jsonl']:.2f})")
     print(f"load_log MCAP     {ld['mcap_rows_per_s']:9.0f} rows/s ({ld['mcap_rows']} rows)  (peer: pandas.read_csv "
           f"of the same table {ld['peer_pandas_read_csv_rows_per_s']:.0f} rows/s, ratio {ld['ratio_vs_read_csv']:.2f})")
-    print(f"load_log Parquet  {ld['bundled_parquet_rows_per_s']:9.0f} rows/s (bundled prbs dataset)")
+    print(f"load_log csv.gz   {ld['bundled_table_rows_per_s']:9.0f} rows/s (bundled prbs raw telemetry table)")
     return 0
 
 

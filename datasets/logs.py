@@ -26,6 +26,7 @@ and degrees are recognised from their size; every such guess is written to
 from __future__ import annotations
 
 import csv
+import gzip
 import io
 import json
 import math
@@ -80,6 +81,11 @@ def log_format(path) -> str:
     """``"mcap"``, ``"csv"`` or ``"parquet"`` from the extension or the first bytes."""
     p = Path(path)
     ext = p.suffix.lower()
+    if ext == ".gz":
+        ext = Path(p.stem).suffix.lower()
+        if ext in (".csv", ".txt", ".tsv", ".dat"):
+            return "csv"
+        raise LogFormatError(f"{p}: unknown log format; a compressed log must be .csv.gz")
     if ext == ".mcap":
         return "mcap"
     if ext in (".csv", ".txt", ".tsv", ".dat"):
@@ -155,8 +161,24 @@ def load_log(path, *, columns: Mapping[str, str] | None = None, units: Mapping[s
             raise ParameterError("--columns/--units apply to foreign logs (CSV, Parquet), not to MCAP")
         df = _load_mcap(path)
     elif fmt == "csv":
-        raw, notes = _read_csv(path)
-        df = canonical_table(raw, columns=columns, units=units, rate=rate, notes=notes)
+        text = _read_text(path)
+        if text.startswith(RAW_CSV_MARKER):
+            if columns or units:
+                raise ParameterError("--columns/--units apply to foreign logs, not to a twsbr telemetry table")
+            head, _, body = text.partition("\n")
+            try:
+                doc = json.loads(head[len(RAW_CSV_MARKER):])
+            except json.JSONDecodeError:
+                raise LogFormatError(f"{path}: damaged twsbr header line") from None
+            try:
+                table = pd.read_csv(io.StringIO(body), dtype=np.int64)
+                col = {k: table[k].to_numpy() for k in RAW_TELEMETRY}
+            except (KeyError, ValueError) as exc:
+                raise LogFormatError(f"{path}: not a valid raw telemetry table ({exc})") from None
+            df = _raw_table(path, doc, col)
+        else:
+            raw, notes = _read_csv(path, text)
+            df = canonical_table(raw, columns=columns, units=units, rate=rate, notes=notes)
     else:
         doc = _raw_parquet_doc(path)
         if doc is not None:
@@ -306,41 +328,65 @@ RAW_META_KEY = b"twsbr.log"
 
 
 def save_raw_telemetry(path, col: Mapping[str, np.ndarray], meta: Mapping) -> None:
-    """Write raw TELEMETRY columns as a compact Parquet file (atomically) with twsbr metadata.
+    """Write raw TELEMETRY columns as a self-describing table (atomically), read back by :func:`load_log`.
 
-    ``meta`` must hold ``calibration`` (a :class:`Calibration` dict) and may hold
-    anything JSON-serialisable (hello, excitation, truth, ...); :func:`load_log`
-    reads such a file like an MCAP log.
+    ``.csv`` / ``.csv.gz``: a first line ``# twsbr.raw-telemetry {json}`` with
+    the metadata, then the integer columns (gzip with no timestamp, so the bytes
+    depend on the content only; readable by any CSV tool with ``#`` comments).
+    ``.parquet``: the columns with the metadata under the schema key
+    :data:`RAW_META_KEY` (needs pyarrow). ``meta`` must hold ``calibration``
+    (a :class:`Calibration` dict) and may hold anything JSON-serialisable.
     """
+    from twsbr.files import atomic_write_bytes
+
+    path = Path(path)
+    doc = {"format": "twsbr.raw-telemetry", "version": 1, **meta}
+    name = path.name.lower()
+    if name.endswith(".csv") or name.endswith(".csv.gz"):
+        arrays = [np.asarray(col[k], dtype=np.int64) for k in RAW_TELEMETRY]
+        lines = [RAW_CSV_MARKER + json.dumps(doc, sort_keys=True), ",".join(RAW_TELEMETRY)]
+        lines += [",".join(map(str, row)) for row in zip(*(a.tolist() for a in arrays))]
+        data = ("\n".join(lines) + "\n").encode()
+        if name.endswith(".gz"):
+            buf = io.BytesIO()
+            with gzip.GzipFile(filename="", mode="wb", fileobj=buf, compresslevel=9, mtime=0) as gz:
+                gz.write(data)
+            data = buf.getvalue()
+        atomic_write_bytes(path, data)
+        return
+    if not name.endswith((".parquet", ".pq")):
+        raise LogFormatError(f"{path}: a raw telemetry table is .csv, .csv.gz or .parquet")
     import pyarrow as pa
     import pyarrow.parquet as pq
-
-    from twsbr.files import atomic_write_bytes
 
     wide = {"t_us": np.int64, "seq": np.int32, "boot": np.int32, "enc_l": np.int32, "enc_r": np.int32}
     arrays = {k: pa.array(np.asarray(col[k], dtype=np.int64).astype(wide.get(k, np.int16))) for k in RAW_TELEMETRY}
     table = pa.table(arrays)
-    doc = {"format": "twsbr.raw-telemetry", "version": 1, **meta}
     table = table.replace_schema_metadata({RAW_META_KEY: json.dumps(doc, sort_keys=True).encode()})
-    buf = pa.BufferOutputStream()
-    pq.write_table(table, buf, compression="zstd", compression_level=19, use_dictionary=False,
+    out = pa.BufferOutputStream()
+    pq.write_table(table, out, compression="zstd", compression_level=19, use_dictionary=False,
                    write_statistics=False)
-    atomic_write_bytes(path, buf.getvalue().to_pybytes())
+    atomic_write_bytes(path, out.getvalue().to_pybytes())
 
 
-def _load_raw_parquet(path: Path, doc: dict) -> pd.DataFrame:
-    import pyarrow.parquet as pq
-
+def _raw_table(path: Path, doc: dict, col: Mapping[str, np.ndarray]) -> pd.DataFrame:
+    if doc.get("format") != "twsbr.raw-telemetry":
+        raise LogFormatError(f"{path}: not a twsbr raw telemetry table")
     if doc.get("version", 1) > 1:
         raise LogFormatError(f"{path}: raw telemetry table version {doc.get('version')} is newer than this twsbr")
-    table = pq.read_table(path)
-    col = {k: table.column(k).to_numpy().astype(np.int64) for k in RAW_TELEMETRY}
     cal = Calibration.from_dict(doc.get("calibration", {}))
     df, resets = raw_to_canonical(col, cal)
     df.attrs.update({k: v for k, v in doc.items() if k not in ("format", "version")})
     df.attrs.update({"rate": float(cal.loop_hz), "calibration": cal.to_dict(), "resets": resets, "missing": [],
                      "notes": list(doc.get("notes", []))})
     return df
+
+
+def _load_raw_parquet(path: Path, doc: dict) -> pd.DataFrame:
+    import pyarrow.parquet as pq
+
+    table = pq.read_table(path)
+    return _raw_table(path, doc, {k: table.column(k).to_numpy().astype(np.int64) for k in RAW_TELEMETRY})
 
 
 # ---------------------------------------------------------------------------
@@ -356,13 +402,27 @@ def _is_number(s: str) -> bool:
         return False
 
 
-def _read_csv(path: Path) -> tuple[pd.DataFrame, list[str]]:
+def _read_text(path: Path) -> str:
+    try:
+        if path.suffix.lower() == ".gz":
+            with gzip.open(path, "rb") as fh:
+                data = fh.read()
+        else:
+            data = path.read_bytes()
+    except (OSError, EOFError, gzip.BadGzipFile) as exc:
+        raise LogFormatError(f"{path}: cannot read ({exc})") from None
+    return data.decode("utf-8-sig", errors="replace")
+
+
+#: First-line marker of a raw telemetry CSV written by :func:`save_raw_telemetry`.
+RAW_CSV_MARKER = "# twsbr.raw-telemetry "
+
+
+def _read_csv(path: Path, text: str | None = None) -> tuple[pd.DataFrame, list[str]]:
     """Read a CSV robustly: delimiter sniffing, one-field quoted lines, headers that do not fit."""
     notes: list[str] = []
-    try:
-        text = path.read_text(encoding="utf-8-sig", errors="replace")
-    except OSError as exc:
-        raise LogFormatError(f"{path}: cannot read ({exc})") from None
+    if text is None:
+        text = _read_text(path)
     lines = [ln for ln in text.splitlines() if ln.strip() and not ln.lstrip().startswith("#")]
     if not lines:
         raise LogFormatError(f"{path}: empty CSV file")

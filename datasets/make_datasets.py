@@ -7,8 +7,9 @@ Coulomb friction) under the stabilising :class:`~twsbr.plant.baselines.PDWheel`
 controller (tilt, tilt-rate, wheel-speed and position paths), with the
 excitation added to the controller output exactly as the firmware does it.
 The ticks are the simulated device's own (:func:`twsbr.datasets.simdevice.plant_tick`),
-stored as a raw telemetry table (the TELEMETRY fields as on the wire) in
-Parquet, with the calibration and the ground truth in its metadata, plus a
+stored as a raw telemetry table (the TELEMETRY fields as on the wire) in a
+gzipped CSV whose first line holds the calibration and the ground truth as
+JSON (``<name>.csv.gz``, readable with numpy/pandas only), plus a
 ``<name>.robot.toml`` robot file with the true parameters.
 
 Run ``python -m twsbr.datasets.make_datasets`` (or ``python datasets/make_datasets.py``)
@@ -190,7 +191,7 @@ def write_dataset(spec: DatasetSpec, out_dir: Path = DATA_DIR) -> dict:
 
     col, meta, _ = simulate_dataset(spec)
     out_dir.mkdir(parents=True, exist_ok=True)
-    path = out_dir / f"{spec.name}.parquet"
+    path = out_dir / f"{spec.name}.csv.gz"
     save_raw_telemetry(path, col, meta)
     toml = _robot_toml(meta)
     atomic_write_text(out_dir / f"{spec.name}.robot.toml", toml)
@@ -199,7 +200,7 @@ def write_dataset(spec: DatasetSpec, out_dir: Path = DATA_DIR) -> dict:
 
 def _entry(spec: DatasetSpec, data: bytes, toml: str, meta: dict) -> dict:
     return {
-        "file": f"{spec.name}.parquet", "robot_file": f"{spec.name}.robot.toml",
+        "file": f"{spec.name}.csv.gz", "robot_file": f"{spec.name}.robot.toml",
         "description": spec.description, "excitation": meta["excitation"]["spec"],
         "duration": spec.duration, "rate": spec.rate, "seed": spec.seed,
         "sha256": hashlib.sha256(data).hexdigest(), "robot_sha256": hashlib.sha256(toml.encode()).hexdigest(),
@@ -208,10 +209,12 @@ def _entry(spec: DatasetSpec, data: bytes, toml: str, meta: dict) -> dict:
 
 
 def _versions() -> dict:
-    import numpy
-    import pyarrow
+    """What the bytes depend on besides the seeds: numpy (the simulation) and zlib (gzip)."""
+    import zlib
 
-    return {"numpy": numpy.__version__, "pyarrow": pyarrow.__version__}
+    import numpy
+
+    return {"numpy": numpy.__version__, "zlib": zlib.ZLIB_RUNTIME_VERSION}
 
 
 def check(names=None) -> list[str]:
@@ -223,14 +226,14 @@ def check(names=None) -> list[str]:
     for name in names or list(DATASETS):
         spec = DATASETS[name]
         col, meta, _ = simulate_dataset(spec)
-        tmp = DATA_DIR / f".{name}.check.parquet"
+        tmp = DATA_DIR / f".{name}.check.csv.gz"
         try:
             save_raw_telemetry(tmp, col, meta)
             data = tmp.read_bytes()
         finally:
             tmp.unlink(missing_ok=True)
         if hashlib.sha256(data).hexdigest() != index["datasets"][name]["sha256"] or \
-                data != (DATA_DIR / f"{name}.parquet").read_bytes():
+                data != (DATA_DIR / index["datasets"][name]["file"]).read_bytes():
             bad.append(name)
     return bad
 

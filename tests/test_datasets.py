@@ -87,11 +87,12 @@ def test_index_hashes_match_files():
 
 
 def _same_stack():
+    import zlib
+
     import numpy
-    import pyarrow
 
     made = json.loads((bundled.DATA_DIR / "index.json").read_text())["made_with"]
-    return made == {"numpy": numpy.__version__, "pyarrow": pyarrow.__version__}
+    return made == {"numpy": numpy.__version__, "zlib": zlib.ZLIB_RUNTIME_VERSION}
 
 
 def test_validation_dataset_regenerates_byte_for_byte(tmp_path):
@@ -101,19 +102,42 @@ def test_validation_dataset_regenerates_byte_for_byte(tmp_path):
     # The content is identical on any stack ...
     from twsbr.datasets.logs import save_raw_telemetry
 
-    out = tmp_path / "validation.parquet"
+    out = tmp_path / "validation.csv.gz"
     save_raw_telemetry(out, col, meta)
     again = datasets.load_log(out)
     for c in stored.columns:
         assert np.array_equal(stored[c].to_numpy(), again[c].to_numpy(), equal_nan=True), c
+    # The same table as Parquet and as plain CSV reads back identically.
+    for name in ("v.parquet", "v.csv"):
+        save_raw_telemetry(tmp_path / name, col, meta)
+        other = datasets.load_log(tmp_path / name)
+        for c in stored.columns:
+            assert np.array_equal(stored[c].to_numpy(), other[c].to_numpy(), equal_nan=True), (name, c)
+        assert other.attrs["truth"] == again.attrs["truth"]
     # ... and the bytes too on the stack the files were made with.
     if not _same_stack():
-        pytest.skip("bundled files were made with another numpy/pyarrow: bytes may differ, content checked")
+        pytest.skip("bundled files were made with another numpy/zlib: bytes may differ, content checked")
     assert out.read_bytes() == bundled.data_file("validation").read_bytes()
 
 
 @pytest.mark.slow
 def test_every_dataset_regenerates_byte_for_byte():
     if not _same_stack():
-        pytest.skip("bundled files were made with another numpy/pyarrow")
+        pytest.skip("bundled files were made with another numpy/zlib")
     assert make_datasets.check() == []
+
+
+def test_readable_without_twsbr():
+    """The bundled tables are plain gzipped CSV with a JSON comment line: any tool reads them."""
+    import gzip
+
+    import pandas as pd
+
+    path = bundled.data_file("prbs")
+    with gzip.open(path, "rt") as fh:
+        head = fh.readline()
+    assert head.startswith("# twsbr.raw-telemetry {")
+    meta = json.loads(head.split(" ", 2)[2])
+    assert meta["truth"]["robot"]["m"] == 0.82
+    table = pd.read_csv(path, comment="#")
+    assert len(table) == 12000 and "theta_e4" in table
