@@ -78,7 +78,9 @@ __all__ = ["FALL_ANGLE", "ControllerBank", "Simulator", "TickOutput", "simulate"
 FALL_ANGLE = math.pi / 4
 
 _NOISE_BLOCK = 256  # ticks of noise generated per robot at a time
+_NOISE_CHUNK = 64  # robots per chunk of the noise transposition (fits in cache)
 _TWO_PI = 2.0 * math.pi
+_PWM_MAX_F = float(PWM_MAX)
 
 
 class ControllerBank(Controller):
@@ -286,6 +288,8 @@ class Simulator:
         self.dead = get("dead")
         self.g = get("g")
         self.inv_eps = 1.0 / COULOMB_EPS
+        self._a22_invR = self.a22 * self.invR
+        self._neg_invR = -self.invR
         cfg = self.sensors
         self.h = float(cfg.imu_height)
         self.cpr = float(cfg.counts_per_rev)
@@ -297,16 +301,39 @@ class Simulator:
         self.push_tick = np.array([math.ceil(s.push_time * self.rate - 1e-9) for s in sc])
         self.push_omega = np.array([s.push_omega for s in sc])
         self.push_v = np.array([s.push_v for s in sc])
-        self.has_push = bool(np.any(self.push_omega != 0) or np.any(self.push_v != 0))
+        pushed = (self.push_omega != 0) | (self.push_v != 0)
+        self.has_push = bool(pushed.any())
+        #: tick -> indices of the elements pushed at that tick.
+        self._push_at = {int(t): np.flatnonzero(pushed & (self.push_tick == t)) for t in np.unique(self.push_tick[pushed])}
         self.dist = np.array([s.disturbance for s in sc])
         self.dist_tick = np.array([math.ceil(s.disturbance_time * self.rate - 1e-9) for s in sc])
         self.has_dist = bool(np.any(self.dist != 0))
+        self._dist_ticks = {int(t) for t in self.dist_tick}
         self.seeds = np.array([s.seed for s in sc], dtype=np.int64)
         self._uniq_seeds, self._seed_index = np.unique(self.seeds, return_inverse=True)
         self._noisy = cfg.accel_noise > 0 or cfg.gyro_noise > 0
-        # Scratch (4, B) arrays for RK4.
-        self._K = [np.zeros((4, B)) for _ in range(4)]
-        self._Ys = np.zeros((4, B))
+        # RK4 stages: stage j lives in one (6, B) array, rows [x, theta, v, omega, vdot, omegadot];
+        # rows 0:4 are the stage state and rows 2:6 its derivative, so d(x, theta)/dt needs no copy.
+        # Stage 1 is the state itself: self.Y is a view of rows 0:4 of the first one.
+        self._S = [np.zeros((6, B)) for _ in range(4)]
+        self.Y = self._S[0][0:4]
+        self._stages = [(S[0:4], S[2:6], S[1], S[2], S[3], S[4:6]) for S in self._S]
+        # Scratch of the derivative: sin, cos, alpha_dot, tau_net, tmp, f1, f2, a12 cos, 1/det
+        # (made once; plain contiguous (B,) arrays, so that every ufunc takes numpy's fast path).
+        self._scr = tuple(np.zeros(B) for _ in range(9))
+        # Scratch of the sensors and the actuator.
+        self._dK = np.zeros((2, B))        # d(vdot, omegadot)/d tau at the start of the tick
+        A = np.zeros((3, B))               # acc_y, acc_z, gyro_x before conversion to integers
+        self._A = (A, A[0], A[1], A[2], A[0:2])
+        self._P = tuple(np.zeros(B) for _ in range(4))
+        self._ta = np.zeros(B)
+        self._fallen = np.zeros(B, dtype=bool)
+        self._finite = np.zeros(B, dtype=bool)
+        self._b1 = np.zeros(B)
+        self._b2 = np.zeros(B)
+        self._rounded = np.zeros(B)
+        self._tau_bufs = (np.zeros(B), np.zeros(B))
+        self._alpha_bufs = (np.zeros(B), np.zeros(B))
 
     def _draw_robot_sensors(self) -> None:
         """Per-robot gyro bias, accelerometer offset and start-up calibration, from the seeds."""
@@ -339,44 +366,50 @@ class Simulator:
         self._acc_off_lsb = self.accel_offset * ACCEL_LSB_PER_G
         self._noise_pos = _NOISE_BLOCK  # forces a refill at the first tick
 
-    def _refill_noise(self) -> None:
-        """Draw the next block of noise: per robot contiguous, then one transpose to (tick, channel, B)."""
-        cfg = self.sensors
-        n = len(self._uniq_seeds)
-        blk = np.empty((n, _NOISE_BLOCK * 3))
-        for j, rng in enumerate(self._rng_main):
-            rng.standard_normal(out=blk[j])
-        main = blk.reshape(n, _NOISE_BLOCK, 3).transpose(1, 2, 0)
+    def _noise_block(self, rngs, scale) -> np.ndarray:
+        """Next ``_NOISE_BLOCK`` ticks of 3 channels from each robot's stream, scaled, as (tick, channel, B).
+
+        Each robot's stream is drawn contiguously (tick-major, then channel), then
+        transposed in chunks of robots that stay in cache, scaling on the way.
+        """
+        n = len(rngs)
+        blk = np.empty((_NOISE_CHUNK, _NOISE_BLOCK * 3))
+        out = np.empty((_NOISE_BLOCK, 3, n))
+        col = np.asarray(scale, dtype=float)[None, :, None]
+        for j0 in range(0, n, _NOISE_CHUNK):
+            j1 = min(j0 + _NOISE_CHUNK, n)
+            for j in range(j0, j1):
+                rngs[j].standard_normal(out=blk[j - j0])
+            src = blk[: j1 - j0].reshape(j1 - j0, _NOISE_BLOCK, 3).transpose(1, 2, 0)
+            np.multiply(src, col, out=out[:, :, j0:j1])
         if n != self.batch:
-            main = main[:, :, self._seed_index]
-        main = main.copy()  # (also when B == 1, where the transposed view is contiguous)
-        main[:, 0:2] *= cfg.accel_noise * ACCEL_LSB_PER_G
-        main[:, 2] *= cfg.gyro_noise * GYRO_LSB_PER_DPS
-        self._noise_main = main
+            out = out[:, :, self._seed_index]
+        return out
+
+    def _refill_noise(self) -> None:
+        """Draw the next block of noise (per robot contiguous) as (tick, channel, B)."""
+        cfg = self.sensors
+        sa = cfg.accel_noise * ACCEL_LSB_PER_G
+        sg = cfg.gyro_noise * GYRO_LSB_PER_DPS
+        self._noise_main = self._noise_block(self._rng_main, (sa, sa, sg))   # acc_y, acc_z, gyro_x
         if self.full_raw:
-            for j, rng in enumerate(self._rng_aux):
-                rng.standard_normal(out=blk[j])
-            aux = blk.reshape(n, _NOISE_BLOCK, 3).transpose(1, 2, 0)
-            if n != self.batch:
-                aux = aux[:, :, self._seed_index]
-            aux = aux.copy()
-            aux[:, 0] *= cfg.accel_noise * ACCEL_LSB_PER_G
-            aux[:, 1:] *= cfg.gyro_noise * GYRO_LSB_PER_DPS
-            self._noise_aux = aux
+            self._noise_aux = self._noise_block(self._rng_aux, (sa, sg, sg))  # acc_x, gyro_y, gyro_z
         self._noise_pos = 0
 
     def reset(self) -> None:
         """Back to t = 0: initial states, fresh sensor draws, controller reset."""
         B = self.batch
         self.k = 0
-        self.Y = np.zeros((4, B))
+        self.Y[:] = 0.0
         self.Y[1] = [s.tilt for s in self.scenarios]
         self.Y[3] = [s.omega0 for s in self.scenarios]
         self.alive = np.ones(B, dtype=bool)
+        self._all_alive = True
         self.fall_time = np.full(B, np.nan)
         self._tau = np.zeros(B)
+        self._td = None
         self._theta_e = None
-        self._enc_prev = None
+        self._alpha_prev = None
         self._meas = None
         self._draw_robot_sensors()
         self.running = self._start_running
@@ -404,72 +437,95 @@ class Simulator:
         return self.Y.T.copy()
 
     # -- the plant ------------------------------------------------------------
-    def _deriv(self, Y: np.ndarray, tau: np.ndarray, td, out: np.ndarray):
-        """Fill ``out`` (4, B) with d/dt of ``Y`` (4, B); return (sin, cos, a12 cos, 1/det)."""
-        th, v, w = Y[1], Y[2], Y[3]
-        s = np.sin(th)
-        c = np.cos(th)
-        ad = v * self.invR
-        ad -= w
-        q = np.tanh(ad * self.inv_eps)
-        q *= self.cc
-        np.subtract(tau, q, out=q)          # tau_net
-        q -= self.m1 * ad                   # tau_net - 2 mu1 alpha_dot
-        f2 = self.mgl * s
-        f2 -= q
+    def _acc(self, th, v, w, tau, td, D) -> None:
+        """Fill ``D`` (2, B) with the accelerations ``[vdot, omegadot]`` at (th, v, w) under ``tau``.
+
+        Every element goes through the same floating-point operations, in the same
+        order, as :func:`twsbr.plant.dynamics.accelerations` written with the
+        per-robot constants; rows are only stacked to save numpy calls. Leaves
+        sin, cos, a12 cos and 1/det in the scratch (see :meth:`_deriv`).
+        """
+        s, c, ad, q, t1, f1, f2, k, inv = self._scr
+        mul, sub, add = np.multiply, np.subtract, np.add
+        np.sin(th, s)
+        np.cos(th, c)
+        mul(v, self.invR, ad)            # alpha_dot = v / R - omega
+        sub(ad, w, ad)
+        mul(ad, self.inv_eps, q)
+        np.tanh(q, q)
+        mul(q, self.cc, q)
+        sub(tau, q, q)                   # tau_net = tau - coulomb tanh(alpha_dot / eps)
+        mul(self.m1, ad, t1)
+        sub(q, t1, q)                    # tau_net - 2 mu1 alpha_dot
+        mul(self.mgl, s, f2)             # f2 = m g l s - q (+ td)
+        sub(f2, q, f2)
         if td is not None:
-            f2 += td
-        f1 = self.a12 * s
-        f1 *= w
-        f1 *= w
-        f1 -= self.m0 * v
-        f1 += q * self.invR
-        k = self.a12 * c
-        inv = self.det0 - k * k
-        np.divide(1.0, inv, out=inv)
-        vd = out[2]
-        np.multiply(self.a22, f1, out=vd)
-        vd -= k * f2
-        vd *= inv
-        wd = out[3]
-        np.multiply(self.a11, f2, out=wd)
-        wd -= k * f1
-        wd *= inv
+            add(f2, td, f2)
+        mul(self.a12, s, f1)             # f1 = a12 s w^2 - 2 mu0 v + q / R
+        mul(f1, w, f1)
+        mul(f1, w, f1)
+        mul(self.m0, v, t1)
+        sub(f1, t1, f1)
+        mul(q, self.invR, t1)
+        add(f1, t1, f1)
+        mul(self.a12, c, k)
+        mul(k, k, inv)
+        sub(self.det0, inv, inv)
+        np.divide(1.0, inv, inv)
+        vd, wd = D[0], D[1]
+        mul(self.a22, f1, vd)            # vdot = (a22 f1 - k f2) / det
+        mul(k, f2, t1)
+        sub(vd, t1, vd)
+        mul(vd, inv, vd)
+        mul(self.a11, f2, wd)            # omegadot = (a11 f2 - k f1) / det
+        mul(k, f1, t1)
+        sub(wd, t1, wd)
+        mul(wd, inv, wd)
+
+    def _deriv(self, Y: np.ndarray, tau: np.ndarray, td, out: np.ndarray):
+        """Fill ``out`` (4, B) with d/dt of ``Y`` (4, B); return (sin, cos, a12 cos, 1/det).
+
+        The returned arrays are scratch buffers, valid until the next evaluation.
+        """
+        self._acc(Y[1], Y[2], Y[3], tau, td, out[2:4])
         out[0:2] = Y[2:4]
+        s, c, k, inv = (self._scr[i] for i in (0, 1, 7, 8))
         return s, c, k, inv
 
     def _integrate(self, tau: np.ndarray, td) -> None:
-        """Integrate ``self.Y`` over one tick; ``self._K[0]`` holds the derivative at its start."""
+        """Integrate ``self.Y`` over one tick; the first stage's derivative rows hold the derivative at its start."""
         h = self.dt / self.substeps
-        K1, K2, K3, K4 = self._K
-        Ys = self._Ys
-        Y = self.Y
+        h2, h6 = 0.5 * h, h / 6.0
+        (Y, K1, th1, v1, w1, D1), (Y2, K2, th2, v2, w2, D2), (Y3, K3, th3, v3, w3, D3), (Y4, K4, th4, v4, w4, D4) = \
+            self._stages
+        acc = self._acc
+        mul, add = np.multiply, np.add
         for i in range(self.substeps):
             if i:
-                self._deriv(Y, tau, td, K1)
-            np.multiply(K1, 0.5 * h, out=Ys)
-            Ys += Y
-            self._deriv(Ys, tau, td, K2)
-            np.multiply(K2, 0.5 * h, out=Ys)
-            Ys += Y
-            self._deriv(Ys, tau, td, K3)
-            np.multiply(K3, h, out=Ys)
-            Ys += Y
-            self._deriv(Ys, tau, td, K4)
-            K2 += K3
-            K2 *= 2.0
-            K2 += K1
-            K2 += K4
-            K2 *= h / 6.0
-            Y += K2
+                acc(th1, v1, w1, tau, td, D1)
+            mul(K1, h2, Y2)
+            add(Y2, Y, Y2)
+            acc(th2, v2, w2, tau, td, D2)
+            mul(K2, h2, Y3)
+            add(Y3, Y, Y3)
+            acc(th3, v3, w3, tau, td, D3)
+            mul(K3, h, Y4)
+            add(Y4, Y, Y4)
+            acc(th4, v4, w4, tau, td, D4)
+            add(K2, K3, K2)
+            mul(K2, 2.0, K2)
+            add(K2, K1, K2)
+            add(K2, K4, K2)
+            mul(K2, h6, K2)
+            add(Y, K2, Y)
 
-    def _torque(self, u: np.ndarray) -> np.ndarray:
-        uf = u.astype(float)
-        eff = np.abs(uf)
-        eff -= self.dead
+    def _torque(self, u: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+        """Motor torque [N m] of the applied commands ``u`` (float, integer-valued): ``Ku sign(u) max(|u| - dead, 0)``."""
+        eff = np.abs(u, out)
+        np.subtract(eff, self.dead, eff)
         np.maximum(eff, 0.0, out=eff)
-        eff *= np.sign(uf)
-        eff *= self.Ku
+        np.copysign(eff, u, eff)
+        np.multiply(eff, self.Ku, eff)
         return eff
 
     def _static_tilt(self) -> np.ndarray:
@@ -490,101 +546,153 @@ class Simulator:
 
         Applies the tick's scheduled push and fall detection first.
         """
-        if self._meas is not None:
-            return self._meas
+        if self._meas is None:
+            B = self.batch
+            self._sense(np.empty(B), np.empty(B), np.empty(B), np.empty(B), np.empty(B, dtype=np.int64))
+        return self._meas
+
+    def _sense(self, theta_e, omega_m, speed, xm, enc) -> Measurements:
+        """:meth:`measure` writing the measurements into the given (B,) arrays (not reused afterwards)."""
+        mul, sub, add = np.multiply, np.subtract, np.add
         k = self.k
-        Y = self.Y
+        Y, K1, th, v, w, D1 = self._stages[0]
         B = self.batch
-        if self.has_push:
-            hit = self.push_tick == k
-            if hit.any():
-                hit &= self.alive
-                Y[3, hit] += self.push_omega[hit]
-                Y[2, hit] += self.push_v[hit]
-        self._td = np.where(k >= self.dist_tick, self.dist, 0.0) if self.has_dist else None
-        fallen = np.abs(Y[1]) > self.fall_angle
-        newly = fallen & self.alive
-        if newly.any():
-            self.fall_time[newly] = k * self.dt
-            self.alive &= ~newly
-        # Accelerations at t_k under the torque applied since t_{k-1}.
-        K1 = self._K[0]
-        s, c, kc, inv = self._deriv(Y, self._tau, self._td, K1)
-        self._lin = (kc, inv)
-        th, w = Y[1], Y[3]
-        vd, wd = K1[2], K1[3]
-        # Specific force at the IMU, world frame, then chassis axes.
-        w2 = w * w
-        fx = wd * c
-        fx -= w2 * s
-        fx *= self.h
-        fx += vd
-        fz = wd * s
-        fz += w2 * c
-        fz *= -self.h
-        fz += self.g
-        if self._noisy and self._noise_pos >= _NOISE_BLOCK:
-            self._refill_noise()
-        noise = self._noise_main[self._noise_pos] if self._noisy else None
-        acc = np.empty((3, B), dtype=np.int64)
-        gyr = np.empty((3, B), dtype=np.int64)
-        ay = fz * s
-        ay -= fx * c
-        ay *= self.acc_scale
-        ay += self._acc_off_lsb
-        az = fx * s
-        az += fz * c
-        az *= self.acc_scale
-        gx = w * (180.0 / math.pi * GYRO_LSB_PER_DPS)
-        gx += self._gyro_off_lsb
-        if noise is not None:
-            ay += noise[0]
-            az += noise[1]
-            gx += noise[2]
-        np.rint(ay, out=ay)
-        np.rint(az, out=az)
-        np.rint(gx, out=gx)
-        np.clip(ay, -32768, 32767, out=ay)
-        np.clip(az, -32768, 32767, out=az)
-        np.clip(gx, -32768, 32767, out=gx)
-        acc[1] = ay
-        acc[2] = az
-        gyr[0] = gx
-        if self.full_raw and self._noisy:
-            aux = self._noise_aux[self._noise_pos]
-            acc[0] = np.clip(np.rint(aux[0]), -32768, 32767)
-            gyr[1] = np.clip(np.rint(aux[1]), -32768, 32767)
-            gyr[2] = np.clip(np.rint(aux[2]), -32768, 32767)
+        hit = self._push_at.get(k) if self.has_push else None
+        if hit is not None:
+            hit = hit[self.alive[hit]]
+            w[hit] += self.push_omega[hit]
+            v[hit] += self.push_v[hit]
+        if self.has_dist:
+            if self._td is None or k in self._dist_ticks:
+                self._td = np.where(k >= self.dist_tick, self.dist, 0.0)
         else:
-            acc[0] = 0
-            gyr[1:] = 0
-        self._noise_pos += 1
+            self._td = None
+        fallen, b1, b2 = self._fallen, self._b1, self._b2
+        np.abs(th, b1)
+        np.greater(b1, self.fall_angle, fallen)
+        if fallen.any():
+            newly = fallen & self.alive
+            if newly.any():
+                self.fall_time[newly] = k * self.dt
+                self.alive &= ~newly
+                self._all_alive = False
+        # Accelerations at t_k under the torque applied since t_{k-1}.
+        self._acc(th, v, w, self._tau, self._td, D1)
+        s, c, kc, inv = (self._scr[i] for i in (0, 1, 7, 8))
+        # The derivative is affine in tau: its slope, for the new torque in _apply().
+        gv, gw = self._dK
+        add(self._a22_invR, kc, gv)             # (a22 / R + k) / det
+        mul(gv, inv, gv)
+        mul(kc, self._neg_invR, gw)             # -(k / R + a11) / det
+        sub(gw, self.a11, gw)
+        mul(gw, inv, gw)
+        vd, wd = D1[0], D1[1]
+        # Specific force at the IMU, world frame (fx, fz), then chassis axes.
+        fx, fz, t, t2 = self._P
+        A, ay, az, gx, a01 = self._A
+        w2 = mul(w, w, b1)
+        mul(wd, c, fx)                          # fx = vd + h (wd c - w2 s)
+        mul(w2, s, t)
+        sub(fx, t, fx)
+        mul(fx, self.h, fx)
+        add(fx, vd, fx)
+        mul(wd, s, fz)                          # fz = g - h (wd s + w2 c)
+        mul(w2, c, t)
+        add(fz, t, fz)
+        mul(fz, -self.h, fz)
+        add(fz, self.g, fz)
+        mul(fz, s, ay)                          # acc_y: fz s - fx c
+        mul(fx, c, t)
+        sub(ay, t, ay)
+        mul(fx, s, az)                          # acc_z: fx s + fz c
+        mul(fz, c, t)
+        add(az, t, az)
+        mul(a01, self.acc_scale, a01)
+        add(ay, self._acc_off_lsb, ay)
+        mul(w, 180.0 / math.pi * GYRO_LSB_PER_DPS, gx)
+        add(gx, self._gyro_off_lsb, gx)
+        if self._noisy:
+            if self._noise_pos >= _NOISE_BLOCK:
+                self._refill_noise()
+            add(A, self._noise_main[self._noise_pos], A)
+        np.rint(A, A)
+        np.maximum(A, -32768.0, out=A)
+        np.minimum(A, 32767.0, out=A)
+        raw = np.zeros((6, B), dtype=np.int64)  # acc x y z, gyro x y z
+        np.copyto(raw[1:4], A, casting="unsafe")
+        if self.full_raw and self._noisy:
+            aux = np.rint(self._noise_aux[self._noise_pos])
+            np.maximum(aux, -32768.0, out=aux)
+            np.minimum(aux, 32767.0, out=aux)
+            raw[0] = aux[0]
+            raw[4:6] = aux[1:3]
+        if self._noisy:
+            self._noise_pos += 1
         # Firmware arithmetic.
-        theta_acc = np.arctan2(ay, az)
-        omega_m = gx - self.gyro_cal_lsb
-        omega_m *= 1.0 / GYRO_LSB_PER_RAD_S
+        ta = np.arctan2(ay, az, self._ta)
+        sub(gx, self.gyro_cal_lsb, omega_m)
+        mul(omega_m, 1.0 / GYRO_LSB_PER_RAD_S, omega_m)
         if self._theta_e is None:
             self._theta_e = self._static_tilt()
-        theta_e = omega_m * self.dt
-        theta_e += self._theta_e
-        theta_e *= self.fw
-        theta_e += (1.0 - self.fw) * theta_acc
-        alpha = Y[0] * self.invR
-        alpha -= th
-        alpha *= self.rad_to_enc
-        enc = np.floor(alpha).astype(np.int64)
-        enc_prev = enc if self._enc_prev is None else self._enc_prev
-        speed = (enc - enc_prev) * (self.enc_to_rad * self.rate)
-        speed += omega_m
-        speed *= self.R
-        xm = enc * self.enc_to_rad
-        xm += theta_e
-        xm *= self.R
+        mul(omega_m, self.dt, theta_e)
+        add(theta_e, self._theta_e, theta_e)
+        mul(theta_e, self.fw, theta_e)
+        mul(ta, 1.0 - self.fw, ta)
+        add(theta_e, ta, theta_e)
+        # Encoder count (as a float: the floor of the wheel angle in counts), speed and position.
+        alpha = self._alpha_bufs[0] if self._alpha_prev is not self._alpha_bufs[0] else self._alpha_bufs[1]
+        mul(Y[0], self.invR, alpha)
+        sub(alpha, th, alpha)
+        mul(alpha, self.rad_to_enc, alpha)
+        np.floor(alpha, alpha)
+        np.copyto(enc, alpha, casting="unsafe")
+        sub(alpha, alpha if self._alpha_prev is None else self._alpha_prev, b2)
+        mul(b2, self.enc_to_rad * self.rate, speed)
+        add(speed, omega_m, speed)
+        mul(speed, self.R, speed)
+        mul(alpha, self.enc_to_rad, xm)
+        add(xm, theta_e, xm)
+        mul(xm, self.R, xm)
         self._theta_e = theta_e
-        self._enc_prev = enc
+        self._alpha_prev = alpha
         self._meas = Measurements(theta=theta_e, omega=omega_m, speed=speed, x=xm,
-                                  accel_raw=acc.T, gyro_raw=gyr.T, enc=enc, dt=self.dt)
+                                  accel_raw=raw[0:3].T, gyro_raw=raw[3:6].T, enc=enc, dt=self.dt)
         return self._meas
+
+    def _apply(self, command, r, u: np.ndarray, saturated: np.ndarray) -> np.ndarray:
+        """The command part of :meth:`advance`: fills ``u`` (int64) and ``saturated``, integrates, returns the command."""
+        cmd = np.add(command, r, np.empty(self.batch))
+        rounded = np.rint(cmd, self._rounded)
+        mag = np.abs(rounded, self._b1)
+        if not mag.max() < math.inf:             # a nan or an infinity somewhere (max propagates nan)
+            np.nan_to_num(cmd, copy=False, nan=0.0)
+            np.abs(np.rint(cmd, rounded), mag)
+        np.greater(mag, _PWM_MAX_F, saturated)
+        np.maximum(rounded, -_PWM_MAX_F, out=rounded)
+        np.minimum(rounded, _PWM_MAX_F, out=rounded)
+        if not self._all_alive:
+            rounded[~self.alive] = 0.0
+            saturated &= self.alive
+        u[...] = rounded
+        tau = self._torque(rounded, self._tau_bufs[0] if self._tau is not self._tau_bufs[0] else self._tau_bufs[1])
+        # Derivative at t_k under the new torque: affine in tau.
+        gv, gw = self._dK
+        dtau = np.subtract(tau, self._tau, self._b2)
+        vd, wd = self._stages[0][5]
+        np.multiply(dtau, gv, gv)
+        np.add(vd, gv, vd)
+        np.multiply(dtau, gw, gw)
+        np.add(wd, gw, wd)
+        frozen = self.freeze_on_fall and not self._all_alive
+        if frozen:
+            Y_old = self.Y.copy()
+        self._integrate(tau, self._td)
+        if frozen:
+            np.copyto(self.Y, Y_old, where=~self.alive)
+        self._tau = tau
+        self.k += 1
+        self._meas = None
+        return cmd
 
     def advance(self, command=0.0, r=0.0) -> TickOutput:
         """Apply ``command + r`` (rounded, saturated; 0 for fallen elements) and integrate one tick.
@@ -602,41 +710,14 @@ class Simulator:
         """
         meas = self.measure()
         B = self.batch
-        cmd = np.broadcast_to(np.asarray(command, dtype=float), (B,)) + np.broadcast_to(np.asarray(r, dtype=float), (B,))
-        cmd = np.nan_to_num(cmd, nan=0.0)
-        rounded = np.rint(cmd)
-        saturated = np.abs(rounded) > PWM_MAX
-        u = np.clip(rounded, -PWM_MAX, PWM_MAX).astype(np.int64)
-        if not self.alive.all():
-            u[~self.alive] = 0
-            saturated = saturated & self.alive
-        tau = self._torque(u)
-        # Derivative at t_k under the new torque: affine in tau.
-        kc, inv = self._lin
-        dtau = tau - self._tau
-        K1 = self._K[0]
-        gv = self.a22 * self.invR
-        gv += kc
-        gv *= inv
-        gw = kc * self.invR
-        gw += self.a11
-        gw *= inv
-        K1[2] += dtau * gv
-        K1[3] -= dtau * gw
+        k = self.k
         state = self.Y.T.copy()
-        frozen = self.freeze_on_fall and not self.alive.all()
-        if frozen:
-            Y_old = self.Y.copy()
-        self._integrate(tau, self._td)
-        if frozen:
-            np.copyto(self.Y, Y_old, where=~self.alive)
-        self._tau = tau
-        out = TickOutput(t=self.k * self.dt, k=self.k, meas=meas, u=u,
-                         r=np.broadcast_to(np.asarray(r, dtype=float), (B,)).copy(), command=cmd,
-                         saturated=saturated, state=state, fell=~self.alive)
-        self.k += 1
-        self._meas = None
-        return out
+        u = np.empty(B, dtype=np.int64)
+        saturated = np.empty(B, dtype=bool)
+        rr = np.broadcast_to(np.asarray(r, dtype=float), (B,)).copy()
+        cmd = self._apply(np.broadcast_to(np.asarray(command, dtype=float), (B,)), rr, u, saturated)
+        return TickOutput(t=k * self.dt, k=k, meas=meas, u=u, r=rr, command=cmd,
+                          saturated=saturated, state=state, fell=~self.alive)
 
     def step(self, r=0.0) -> TickOutput:
         """One tick: measure, run the controller (if started), add ``r``, apply, integrate.
@@ -738,29 +819,25 @@ def simulate(params: RobotParams | Sequence[RobotParams], controller: Controller
         enc = np.empty((N, B), dtype=np.int64)
     ctrl = controller
     zero = np.zeros(B)
+    # The measurements are written straight into the recorded rows (the controller sees
+    # those rows; they are never overwritten), the state is copied once per tick.
     for k in range(N):
-        meas = sim.measure()  # applies the tick's push first
+        meas = sim._sense(theta_e[k], omega_m[k], speed[k], xm[k],
+                          enc[k] if record_raw else np.empty(B, dtype=np.int64))  # push first
         states[k] = sim.Y
         rk = zero if exc_t is None else exc_t[k]
         if ctrl is None:
-            out = sim.advance(0.0, rk)
+            sim._apply(0.0, rk, u[k], sat[k])
         else:
             c = np.asarray(ctrl.step(meas), dtype=float)
             if k == 0 and c.shape not in ((B,), ()):
                 raise ParameterError(f"controller returned shape {c.shape}, expected ({B},)")
-            out = sim.advance(c, rk)
-        theta_e[k] = meas.theta
-        omega_m[k] = meas.omega
-        speed[k] = meas.speed
-        xm[k] = meas.x
-        u[k] = out.u
+            sim._apply(c, rk, u[k], sat[k])
         if exc_t is not None:
             r[k] = rk
-        sat[k] = out.saturated
         if record_raw:
             acc[k] = meas.accel_raw
             gyr[k] = meas.gyro_raw
-            enc[k] = meas.enc
     t = np.arange(N) * sim.dt
     return SimResult(
         t=t,
