@@ -11,18 +11,23 @@
   ``sugeno7x7``.
 
 Unit interpretation of the paper preset (the paper does not state units):
-``e`` is the tilt in **rad**, ``de`` the gyro rate in **rad/s**, the FLC's
-universes are [-1, 1] in units of the full scale ``S = 255`` PWM counts, so
-``Kp`` is in counts/rad, ``Kd`` in counts/(rad/s), ``Ki`` in counts/(rad s)
-and ``Ku`` is dimensionless. Near the origin the 7x7 diagonal table is close
-to ``FLC(x, y) = x + y``, so the paper preset acts like
-``u = 150 theta + 1 omega + 1.5 int(theta)`` counts: 150 counts/rad is above
-the ~40 counts/rad the default robot needs to hold its tilt, and the tilt
-input saturates only at 255/150 = 1.7 rad. See docs/fuzzy.md.
+the paper's gains act on the tilt in **degrees** and the gyro rate in
+**deg/s** (the reading the plant's paper-PID baseline uses too), and the
+FLC's universes are [-1, 1] in units of the full scale ``S = 255`` PWM
+counts, with ``Ku`` dimensionless. Descriptions store SI gains, so the
+preset holds Kp = 150 counts/deg = 8594 counts/rad, Kd = 1 count/(deg/s) =
+57.3 counts/(rad/s), Ki = 1.5 counts/(deg s) = 85.9 counts/(rad s), Ku = 1.
+The tilt input saturates at 255/150 = 1.7 deg, so the paper's FLC is a
+smooth, damped relay of about +-226 counts (the centroid of the outer set):
+on the default robot it holds the tilt (0.6-0.8 deg rms) but, like every
+tilt-only controller, drives off (metres in 30 s). Reading the gains per
+radian instead (150 counts/rad, 1 count/(rad/s)) leaves almost no damping
+and falls within 1 s. See docs/fuzzy.md.
 """
 
 from __future__ import annotations
 
+import math
 from typing import Sequence
 
 import numpy as np
@@ -161,8 +166,8 @@ def preset(name: str):
 
     ``paper``
         The paper's hand-tuned PID-like FLC: 7x7 Mamdani, Kp = 150,
-        Ki = 1.5, Kd = 1, Ku = 1, wheel-speed path off (the paper's
-        structure exactly).
+        Ki = 1.5, Kd = 1 (per degree, stored per radian), Ku = 1,
+        wheel-speed path off (the paper's structure exactly).
     ``pd7x7``
         PD-FLC (Ki = 0) on the same FIS with the wheel-speed path on; the
         gains make it act near the origin like the plant's stabilising
@@ -174,9 +179,11 @@ def preset(name: str):
     from twsbr.fuzzy.description import ControllerDescription, SpeedPath
 
     if name == "paper":
-        return ControllerDescription(fis=pd7x7_fis(), Kp=150.0, Kd=1.0, Ki=1.5, Ku=1.0, name="paper",
-                                     notes="Kp=150, Ki=1.5, Kd=1, Ku=1 (hand-tuned, seed paper); "
-                                           "e in rad, de = gyro in rad/s, universes in units of 255 counts")
+        deg = 180.0 / math.pi
+        return ControllerDescription(fis=pd7x7_fis(), Kp=150.0 * deg, Kd=1.0 * deg, Ki=1.5 * deg, Ku=1.0,
+                                     name="paper",
+                                     notes="seed paper, hand-tuned: Kp=150 counts/deg, Ki=1.5 counts/(deg s), "
+                                           "Kd=1 count/(deg/s), Ku=1; de = gyro; universes in units of 255 counts")
     if name == "pd7x7":
         return ControllerDescription(fis=pd7x7_fis(), Kp=900.0, Kd=45.0, Ki=0.0, Ku=1.0, name="pd7x7",
                                      speed=SpeedPath(Kv=400.0, Kx=60.0, tau=0.02),

@@ -1,0 +1,424 @@
+"""The lookup-table compiler: the smallest int16 table meeting an error target.
+
+:func:`compile_lut` tabulates the fuzzy PD term ``u_F = Ku S FIS(x_e, x_d)``
+of a controller description over the two (scaled, saturated) inputs:
+
+1. each axis gets a scale (axis LSB per universe unit) that puts the MF
+   vertices on integers (docs/fixed_point.md);
+2. a zero-order Sugeno system with product AND, unit-weight full rule grid
+   and Ruspini (sum-to-one) piecewise-linear input partitions is exactly
+   bilinear between the input vertices: it is recognised and compiled
+   exactly, breakpoints at the vertices, values rounded to the LSB;
+3. otherwise breakpoints are placed (``uniform``, ``aligned`` or
+   ``optimized``, see :mod:`twsbr.fuzzy.lut_grid`) for square sizes
+   ``n x n``, the smallest ``n`` that meets ``max_error`` within ``budget``
+   bytes is searched, and the table values minimize the **maximum**
+   interpolation error (a linear program, solved with cvxpy; samples in
+   every cell plus constraint generation from a dense grid);
+4. the result is checked on a dense independent grid (max and mean error of
+   the int16 table, and of the bit-exact integer lookup).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+import numpy as np
+import scipy.sparse as sps
+
+from twsbr.errors import ParameterError
+from twsbr.fuzzy.description import ControllerDescription
+from twsbr.fuzzy.lut_grid import GRIDS, aligned_breakpoints, anchors, axis_scale, optimize_breakpoints, \
+    uniform_breakpoints
+from twsbr.fuzzy.lut_table import TABLE_MAX, Axis, Lut, bilinear, interp_weights, lookup
+
+__all__ = ["LutReport", "compile_lut", "lut_bytes", "is_exact_bilinear", "table_errors", "lp_solver"]
+
+_SOLVERS = ("CLARABEL", "HIGHS", "SCIPY", "SCS")
+
+
+def lut_bytes(n_e: int, n_d: int) -> int:
+    """Flash bytes of an ``n_e x n_d`` table (int16 values, breakpoints, uint16 reciprocals)."""
+    return 2 * (n_e * n_d + n_e + n_d + (n_e - 1) + (n_d - 1))
+
+
+def lp_solver() -> str:
+    """The LP solver used: the first installed of CLARABEL (interior point, fastest here), HiGHS, SciPy, SCS."""
+    import cvxpy as cp
+
+    have = set(cp.installed_solvers())
+    for s in _SOLVERS:
+        if s in have:
+            return s
+    raise ParameterError("no LP solver for cvxpy is installed (pip install highspy)")
+
+
+@dataclass(frozen=True)
+class LutReport:
+    """What the compiler did and how accurate the table is.
+
+    Errors are measured on a dense grid independent of the fitting samples,
+    in PWM counts and as a fraction of the output full scale
+    ``Ku S (hi - lo) / 2``.
+    """
+
+    grid: str
+    shape: tuple[int, int]
+    bytes: int
+    budget: int
+    target: float
+    met: bool
+    exact: bool
+    full_scale: float
+    value_lsb: float
+    max_error: float
+    mean_error: float
+    max_error_counts: float
+    mean_error_counts: float
+    max_error_lsb: float
+    fixed_max_error_counts: float
+    fixed_mean_error_counts: float
+    check_points: int
+    solver: str
+    seconds: float
+    tried: tuple = field(default=())
+
+    def to_dict(self) -> dict:
+        d = {k: getattr(self, k) for k in self.__dataclass_fields__}
+        d["shape"] = list(self.shape)
+        d["tried"] = [list(t) for t in self.tried]
+        return d
+
+
+def is_exact_bilinear(desc: ControllerDescription) -> bool:
+    """True if ``u_F`` is exactly bilinear between the input vertices.
+
+    That holds for a zero-order Sugeno FIS with weighted average, product
+    AND, one unit-weight rule per pair of input sets, and piecewise-linear
+    Ruspini partitions on both inputs: the firing strengths then sum to one
+    and each is a product of two functions linear between the vertices.
+    """
+    fis = desc.fis
+    return (fis.kind == "sugeno" and fis.defuzz == "wtaver" and fis.and_method == "prod"
+            and fis.rule_table() is not None and all(v.is_ruspini() for v in fis.inputs))
+
+
+def _value_bound(desc: ControllerDescription) -> float:
+    fis = desc.fis
+    if fis.kind == "mamdani":
+        lo, hi = fis.output_range
+        bound = max(abs(lo), abs(hi))
+    elif fis.defuzz == "wtaver":
+        bound = max(abs(v) for v in fis.output.values)
+    else:
+        bound = sum(abs(v) for v in fis.output.values)
+    return desc.Ku * desc.full_scale * bound
+
+
+def _value_shift(desc: ControllerDescription) -> int:
+    bound = _value_bound(desc)
+    if bound > TABLE_MAX:
+        raise ParameterError(f"the fuzzy term reaches {bound:.0f} counts; the table holds at most "
+                             f"{TABLE_MAX} (lower Ku)")
+    k = 8
+    while k > 0 and bound * 2 ** k > TABLE_MAX:
+        k -= 1
+    return k
+
+
+def _check_grid(lo: float, hi: float, points: int, phase: float = 0.5) -> np.ndarray:
+    """``points`` cell points at ``phase`` in each of ``points`` cells, plus both ends."""
+    return np.concatenate([[lo], lo + (hi - lo) * (np.arange(points) + phase) / points, [hi]])
+
+
+def _design_matrix(be: np.ndarray, bd: np.ndarray, xe: np.ndarray, xd: np.ndarray) -> sps.csr_matrix:
+    i, te = interp_weights(be, xe)
+    j, td = interp_weights(bd, xd)
+    nd = len(bd)
+    k = i * nd + j
+    rows = np.repeat(np.arange(xe.size), 4)
+    cols = np.stack([k, k + 1, k + nd, k + nd + 1], axis=1).ravel()
+    vals = np.stack([(1 - te) * (1 - td), (1 - te) * td, te * (1 - td), te * td], axis=1).ravel()
+    return sps.csr_matrix((vals, (rows, cols)), shape=(xe.size, len(be) * nd))
+
+
+def _cell_samples(b: np.ndarray, r: int) -> np.ndarray:
+    pts = [b[:1]]
+    for a, c in zip(b[:-1], b[1:]):
+        pts.append(a + (c - a) * np.arange(1, r + 2) / (r + 1))
+    return np.concatenate(pts)
+
+
+def minimax_values(f, be: np.ndarray, bd: np.ndarray, *, check: tuple[np.ndarray, np.ndarray, np.ndarray],
+                   bound: float, per_cell: int = 2, rounds: int = 3, solver: str | None = None) -> np.ndarray:
+    """Table values minimizing the maximum bilinear interpolation error (LP, cvxpy).
+
+    Parameters
+    ----------
+    f : callable
+        Exact function of universe coordinates ``(xe, xd)`` [counts].
+    be, bd : ndarray
+        Breakpoints in universe units.
+    check : (xe, xd, F)
+        Dense grid (flattened) and its exact values, for constraint generation.
+    bound : float
+        Bound on the magnitude of the values [counts].
+    per_cell : int
+        Interior samples per interval and axis.
+    rounds : int
+        Constraint-generation rounds: worst dense-grid points are added.
+
+    Returns
+    -------
+    ndarray, shape (n_e * n_d,)
+        Real values [counts], row-major.
+    """
+    import cvxpy as cp
+
+    solver = solver or lp_solver()
+    se, sd = _cell_samples(be, per_cell), _cell_samples(bd, per_cell)
+    SE, SD = np.meshgrid(se, sd, indexing="ij")
+    xe, xd = SE.ravel(), SD.ravel()
+    fx = f(xe, xd)
+    ce, cd, cf = check
+    nv = len(be) * len(bd)
+    vals = None
+    for rnd in range(rounds + 1):
+        Phi = _design_matrix(be, bd, xe, xd)
+        v = cp.Variable(nv)
+        t = cp.Variable()
+        cons = [Phi @ v - fx <= t, fx - Phi @ v <= t, v <= bound, v >= -bound]
+        prob = cp.Problem(cp.Minimize(t), cons)
+        try:
+            prob.solve(solver=solver)
+        except cp.error.SolverError as exc:
+            raise ParameterError(f"table LP failed ({solver}): {exc}") from None
+        if v.value is None:
+            raise ParameterError(f"table LP failed ({solver}): {prob.status}")
+        vals = np.asarray(v.value)
+        if rnd == rounds:
+            break
+        err = np.abs(bilinear(be, bd, vals, ce, cd) - cf)
+        worst = np.argsort(-err)[:4000]
+        worst = worst[err[worst] > float(t.value) * (1 + 1e-6)]
+        if worst.size == 0:
+            break
+        xe = np.concatenate([xe, ce[worst]])
+        xd = np.concatenate([xd, cd[worst]])
+        fx = np.concatenate([fx, cf[worst]])
+    return vals
+
+
+def table_errors(lut: Lut, f, xe: np.ndarray, xd: np.ndarray, F: np.ndarray | None = None) -> dict:
+    """Errors of a table on points ``(xe, xd)`` (universe units) against ``f``.
+
+    Returns a dict with ``max``/``mean`` of the int16 table interpolated in
+    real arithmetic and ``fixed_max``/``fixed_mean`` of the bit-exact integer
+    lookup at ``q = round(x * scale)`` [counts].
+    """
+    if F is None:
+        F = f(xe, xd)
+    err = np.abs(lut.interpolate(xe, xd) - F)
+    qe = np.clip(np.floor(xe * lut.e.scale + 0.5).astype(np.int64), lut.e.lo, lut.e.hi)
+    qd = np.clip(np.floor(xd * lut.d.scale + 0.5).astype(np.int64), lut.d.lo, lut.d.hi)
+    ferr = np.abs(lookup(lut, qe, qd) * lut.value_lsb - F)
+    return {"max": float(err.max()), "mean": float(err.mean()), "fixed_max": float(ferr.max()),
+            "fixed_mean": float(ferr.mean())}
+
+
+def compile_lut(desc: ControllerDescription, *, max_error: float = 0.01, budget: int = 8192,
+                grid: str = "optimized", exact: str = "auto", check_points: int = 1000,
+                solver: str | None = None, size: int | None = None) -> tuple[Lut, LutReport]:
+    """Compile the fuzzy PD term of ``desc`` into an int16 bilinear table.
+
+    Parameters
+    ----------
+    desc : ControllerDescription
+    max_error : float
+        Target max error as a fraction of the output full scale.
+    budget : int
+        Flash budget [bytes] for table, breakpoints and reciprocals.
+    grid : {"uniform", "aligned", "optimized"}
+        Breakpoint placement.
+    exact : {"auto", "never"}
+        Recognise exactly bilinear (Sugeno) systems.
+    check_points : int
+        Dense check grid points per axis (plus the two ends).
+    solver : str, optional
+        cvxpy solver (default :func:`lp_solver`).
+    size : int, optional
+        Force an ``n x n`` table instead of searching.
+
+    Returns
+    -------
+    lut : Lut
+    report : LutReport
+        ``report.met`` says whether the target was met within the budget.
+    """
+    if grid not in GRIDS:
+        raise ParameterError(f"grid must be one of {', '.join(GRIDS)}, got {grid!r}")
+    if not 0 < max_error < 1:
+        raise ParameterError(f"max error must be a fraction of full scale in (0, 1), got {max_error}")
+    if budget < lut_bytes(2, 2):
+        raise ParameterError(f"budget of {budget} bytes is too small for any table")
+    t0 = time.perf_counter()
+    ve, vd = desc.fis.inputs
+    se, sd = axis_scale(ve), axis_scale(vd)
+    ae, ad = anchors(ve, se), anchors(vd, sd)
+    k = _value_shift(desc)
+    lsb = 2.0 ** -k
+    bound = TABLE_MAX * lsb
+    fs = desc.output_full_scale
+
+    def f(xe, xd):
+        return desc.flc_counts(xe, xd)
+
+    # Verification grid (never used for fitting): phase 0.29 in each cell.
+    GE, GD = np.meshgrid(_check_grid(ve.lo, ve.hi, check_points, 0.29),
+                         _check_grid(vd.lo, vd.hi, check_points, 0.29), indexing="ij")
+    ce, cd = GE.ravel(), GD.ravel()
+    cf = f(ce, cd)
+    gen: list = []  # constraint-generation grid, built on first use
+    solver_name = solver or "none"
+    tried: list[tuple[int, int, float]] = []
+
+    def make(be_q, bd_q, values, kind):
+        table = np.clip(np.floor(values.reshape(len(be_q), len(bd_q)) / lsb + 0.5), -TABLE_MAX, TABLE_MAX)
+        return Lut(e=Axis(ve.name, se, tuple(be_q)), d=Axis(vd.name, sd, tuple(bd_q)),
+                   table=table.astype(np.int64), value_shift=k, grid=kind)
+
+    def finish(lut: Lut, is_exact: bool) -> tuple[Lut, LutReport]:
+        errs = table_errors(lut, f, ce, cd, cf)
+        rep = LutReport(grid=lut.grid, shape=(lut.e.n, lut.d.n), bytes=lut.nbytes, budget=int(budget),
+                        target=float(max_error), met=bool(errs["max"] <= max_error * fs and lut.nbytes <= budget),
+                        exact=is_exact, full_scale=fs, value_lsb=lsb, max_error=errs["max"] / fs,
+                        mean_error=errs["mean"] / fs, max_error_counts=errs["max"], mean_error_counts=errs["mean"],
+                        max_error_lsb=errs["max"] / lsb, fixed_max_error_counts=errs["fixed_max"],
+                        fixed_mean_error_counts=errs["fixed_mean"], check_points=int(ce.size),
+                        solver="none" if is_exact else solver_name, seconds=time.perf_counter() - t0,
+                        tried=tuple(tried))
+        stats = rep.to_dict()
+        stats.pop("tried")
+        return Lut(e=lut.e, d=lut.d, table=lut.table, value_shift=lut.value_shift, grid=lut.grid,
+                   stats=stats), rep
+
+    # -- exactly bilinear systems -------------------------------------------
+    if exact == "auto" and is_exact_bilinear(desc):
+        verts_ok = all(np.allclose(v.vertices() * s, np.round(v.vertices() * s), atol=1e-7)
+                       for v, s in ((ve, se), (vd, sd)))
+        if verts_ok and lut_bytes(len(ae), len(ad)) <= budget:
+            BE, BD = np.meshgrid(ae / se, ad / sd, indexing="ij")
+            lut = make(ae, ad, f(BE.ravel(), BD.ravel()), "exact")
+            tried.append((len(ae), len(ad), float("nan")))
+            return finish(lut, True)
+
+    # -- search the size ------------------------------------------------------
+    sample_pts = 400
+    pe = _check_grid(ve.lo, ve.hi, sample_pts)
+    pd_ = _check_grid(vd.lo, vd.hi, sample_pts)
+    PE, PD = np.meshgrid(pe, pd_, indexing="ij")
+    pf = f(PE.ravel(), PD.ravel()).reshape(PE.shape)
+
+    def interp_profiles(be_q, bd_q):
+        be, bd = be_q / se, bd_q / sd
+        BE, BD = np.meshgrid(be, bd, indexing="ij")
+        vals = f(BE.ravel(), BD.ravel())
+        E = np.abs(bilinear(be, bd, vals, PE.ravel(), PD.ravel()).reshape(PE.shape) - pf)
+        ie = np.clip(np.searchsorted(be, pe, side="right") - 1, 0, len(be) - 2)
+        jd = np.clip(np.searchsorted(bd, pd_, side="right") - 1, 0, len(bd) - 2)
+        Ee = np.zeros(len(be) - 1)
+        Ed = np.zeros(len(bd) - 1)
+        np.maximum.at(Ee, ie, E.max(axis=1))
+        np.maximum.at(Ed, jd, E.max(axis=0))
+        return Ee, Ed, float(E.max())
+
+    def breakpoints(n):
+        if grid == "uniform":
+            return (uniform_breakpoints(ae[0], ae[-1], n), uniform_breakpoints(ad[0], ad[-1], n))
+        ne, nd = max(n, len(ae)), max(n, len(ad))
+        if grid == "aligned":
+            return aligned_breakpoints(ae, ne), aligned_breakpoints(ad, nd)
+        return optimize_breakpoints(ae, ad, ne, nd, interp_profiles)
+
+    def lp_table(n):
+        nonlocal solver_name
+        if not gen:
+            solver_name = solver or lp_solver()
+            G1, G2 = np.meshgrid(_check_grid(ve.lo, ve.hi, 700), _check_grid(vd.lo, vd.hi, 700), indexing="ij")
+            gen.extend([G1.ravel(), G2.ravel()])
+            gen.append(f(gen[0], gen[1]))
+        be_q, bd_q = breakpoints(n)
+        vals = minimax_values(f, be_q / se, bd_q / sd, check=tuple(gen), bound=bound, solver=solver_name)
+        lut = make(be_q, bd_q, vals, grid)
+        err = table_errors(lut, f, ce, cd, cf)["max"] / fs
+        tried.append((lut.e.n, lut.d.n, err))
+        return lut, err
+
+    n_min = 2 if grid == "uniform" else max(len(ae), len(ad))
+    n_max = n_min
+    while lut_bytes(n_max + 1, n_max + 1) <= budget and n_max < 4096:
+        n_max += 1
+    if lut_bytes(n_min, n_min) > budget:
+        raise ParameterError(f"budget of {budget} bytes cannot hold the {n_min} aligned breakpoints per axis")
+    if size is not None:
+        if size < n_min:
+            raise ParameterError(f"size {size} is below the {n_min} breakpoints the grid needs")
+        lut, _ = lp_table(int(size))
+        return finish(lut, False)
+    # Interpolation error (node values = exact values) brackets the minimax
+    # error from above; the LP typically halves it.
+    target = max_error * fs
+    cache: dict[int, float] = {}
+
+    def interp_err(n):
+        if n not in cache:
+            be_q, bd_q = breakpoints(n)
+            cache[n] = interp_profiles(be_q, bd_q)[2]
+        return cache[n]
+
+    lo, hi = n_min, n_max
+    if interp_err(hi) <= target:  # smallest n whose plain interpolation meets the target
+        while lo < hi:
+            mid = (lo + hi) // 2
+            if interp_err(mid) <= target:
+                hi = mid
+            else:
+                lo = mid + 1
+    n_up = hi
+    # First guess: the LP typically halves the interpolation error.
+    lo, hi = n_min, n_up
+    while lo < hi:
+        mid = (lo + hi) // 2
+        if interp_err(mid) <= 2.0 * target:
+            hi = mid
+        else:
+            lo = mid + 1
+    results: dict[int, tuple[Lut, float]] = {}
+
+    def ok(n):
+        if n not in results:
+            results[n] = lp_table(n)
+        return results[n][1] <= max_error
+
+    n = lo
+    if ok(n):
+        while n > n_min and ok(n - 1):
+            n -= 1
+    else:
+        fail, step = n, 1
+        while True:
+            n2 = min(n_max, fail + step)
+            if ok(n2):
+                break
+            if n2 >= n_max:
+                return finish(results[n2][0], False)  # best effort: report.met is False
+            fail, step = n2, step * 2
+        good = n2
+        while good - fail > 1:
+            mid = (good + fail) // 2
+            if ok(mid):
+                good = mid
+            else:
+                fail = mid
+        n = good
+    return finish(results[n][0], False)
