@@ -102,10 +102,17 @@ def flc_tables(fises, *, subdiv: int = 3) -> FlcTables:
 
 
 def _locate(bp: np.ndarray, x: np.ndarray):
-    """Cell index and fraction of ``x`` (P, m) on per-row breakpoints ``bp`` (P, K)."""
+    """Cell index and fraction of ``x`` (P, m) on per-row breakpoints ``bp`` (P, K).
+
+    One ``searchsorted`` over all rows: row ``r`` is offset by ``r * span``,
+    which keeps the concatenation sorted (inputs are clipped to the rows' ranges).
+    """
     P, K = bp.shape
-    i = (bp[:, None, 1:-1] <= x[:, :, None]).sum(axis=2)
+    span = 4.0 * (float(np.max(np.abs(bp))) + 1.0)
+    off = (np.arange(P) * span)[:, None]
     flat = bp.ravel()
+    i = np.searchsorted((bp + off).ravel(), x + off, side="right") - 1 - (np.arange(P) * K)[:, None]
+    np.clip(i, 0, K - 2, out=i)
     k = i + (np.arange(P) * K)[:, None]
     lo = flat[k]
     w = flat[k + 1] - lo

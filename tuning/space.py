@@ -187,19 +187,27 @@ class FlcSpace(SearchSpace):
     subdiv : int
         Table refinement of the population controller (see
         :func:`twsbr.tuning.population.flc_tables`).
+    arithmetic : {"float", "fixed"}
+        Population controller of :meth:`bank`: the floating-point structure
+        on exact tables, or the firmware's fixed-point arithmetic on
+        candidate tables (:class:`twsbr.tuning.fixedbank.FixedFLCBank`).
     """
 
     kind = "flc"
 
-    def __init__(self, start: ControllerDescription, *, tune=("gains", "mfs"), subdiv: int = 3):
+    def __init__(self, start: ControllerDescription, *, tune=("gains", "mfs"), subdiv: int = 3,
+                 arithmetic: str = "float"):
         bad = set(tune) - set(TUNE_GROUPS)
         if bad:
             raise ParameterError(f"--tune: unknown group(s) {', '.join(sorted(bad))} (gains, mfs, rules)")
         if start.de_source != "gyro" or start.anti_windup != "conditional":
             raise ParameterError("tuning needs a controller with de from the gyro and conditional anti-windup")
+        if arithmetic not in ("float", "fixed"):
+            raise ParameterError(f"arithmetic must be 'float' or 'fixed', got {arithmetic!r}")
         self.start = start
         self.tune = tuple(g for g in TUNE_GROUPS if g in set(tune) | {"gains"})
         self.subdiv = int(subdiv)
+        self.arithmetic = arithmetic
         fis = start.fis
         self.sizes = [len(v.sets) for v in fis.inputs]
         self.n_out = fis.n_outputs
@@ -312,8 +320,17 @@ class FlcSpace(SearchSpace):
             x[i] = GAIN_BOUNDS[k].unit(vals[k])
         return x
 
-    def bank(self, X: np.ndarray) -> FloatFLCBank:
-        return FloatFLCBank.from_descriptions([self.describe(x) for x in np.atleast_2d(X)], subdiv=self.subdiv)
+    def with_arithmetic(self, arithmetic: str) -> "FlcSpace":
+        """The same space with another population arithmetic."""
+        return FlcSpace(self.start, tune=self.tune, subdiv=self.subdiv, arithmetic=arithmetic)
+
+    def bank(self, X: np.ndarray):
+        descs = [self.describe(x) for x in np.atleast_2d(X)]
+        if self.arithmetic == "fixed":
+            from twsbr.tuning.fixedbank import FixedFLCBank
+
+            return FixedFLCBank.from_descriptions(descs)
+        return FloatFLCBank.from_descriptions(descs, subdiv=self.subdiv)
 
     def parameters(self, x: np.ndarray) -> dict:
         d = self.describe(x)

@@ -14,10 +14,16 @@ The search, for a budget of ``T`` seconds (see :class:`SearchPlan`):
    consequents), the same three stages. Its first population holds the start
    controller, the FLC that acts like the best PD near upright
    (:meth:`FlcSpace.from_pd`), and points around the latter;
-3. **verification**: the best FLC candidates are re-scored with the
-   controller the firmware runs (``final_controller``: the bit-exact
-   fixed-point table arithmetic when available) and the best of them is
-   the result.
+3. **verification**: the best FLC candidates (at most ``finalists``) are
+   re-scored in the firmware's fixed-point arithmetic; the best one's table
+   is compiled as ``twsbr lut`` compiles it and the closed loop is re-run
+   with that program; if it falls, the next finalist is tried.
+
+The linear phase runs the floating-point controller on exact tables; the
+nonlinear phase and the polish run the firmware's fixed-point arithmetic
+(:class:`twsbr.tuning.fixedbank.FixedFLCBank`) on per-candidate tables
+sampled on the MF-vertex grid (compiling the minimax table of every
+candidate would take seconds per candidate).
 
 Each generation is one lockstep batch (candidates x plants x scenarios)
 evaluated through :func:`twsbr.tuning.executor.evaluate`.
@@ -46,9 +52,11 @@ from twsbr.errors import ParameterError
 from twsbr.fuzzy.description import ControllerDescription, load_controller
 from twsbr.fuzzy.presets import PRESETS, preset
 from twsbr.plant.params import RobotParams
-from twsbr.tuning.cost import CostSpec
+from twsbr.fuzzy.fixed_point import FixedPointProgram
+from twsbr.tuning.cost import FALL_PENALTY, CostSpec
 from twsbr.tuning.ensemble import Ensemble, RobustSpec, build_ensemble, parse_robust
 from twsbr.tuning.executor import evaluate, process_pool
+from twsbr.tuning.final import compile_program, firmware_controller
 from twsbr.tuning.modelfile import TuningModel, load_model
 from twsbr.tuning.optimizers import Generation, StopSearch, compass_polish, make_optimizer
 from twsbr.tuning.problem import MODELS, TuningProblem
@@ -259,16 +267,18 @@ class TuneResult:
     controller : ControllerDescription
         The tuned fuzzy controller.
     cost : float
-        Its ensemble cost with the final controller arithmetic (``arithmetic``).
+        Its ensemble cost in the firmware's fixed-point arithmetic with the compiled table.
     start_cost : float
-        The start controller's cost on the same problem.
-    arithmetic : str
-        ``"fixed"`` (bit-exact table arithmetic) or ``"float"``.
+        The start controller's cost (fixed-point, candidate table) on the same problem.
+    program : FixedPointProgram
+        The firmware program (compiled table and integer constants).
+    lut_report : dict
+        The table compiler's report.
     pd : StageResult
         The best PD (same optimizer, cost, ensemble, scenarios).
     flc : StageResult
-    finalists : tuple of float
-        Costs of the re-scored finalists (final arithmetic), best first.
+    finalists : tuple of dict
+        The finalists tried, best candidate first: candidate-table and compiled-table costs.
     ensemble : Ensemble
     scenarios : tuple of Scenario
     cost_spec : CostSpec
@@ -284,7 +294,8 @@ class TuneResult:
     controller: ControllerDescription
     cost: float
     start_cost: float
-    arithmetic: str
+    program: FixedPointProgram
+    lut_report: dict
     pd: StageResult
     flc: StageResult
     finalists: tuple
@@ -304,7 +315,8 @@ class TuneResult:
     def to_dict(self) -> dict:
         return {
             "controller": self.controller.to_dict(), "cost": self.cost, "start_cost": self.start_cost,
-            "arithmetic": self.arithmetic, "pd": self.pd.to_dict(), "flc": self.flc.to_dict(),
+            "program": self.program.to_dict(), "lut_report": self.lut_report,
+            "pd": self.pd.to_dict(), "flc": self.flc.to_dict(),
             "finalists": list(self.finalists), "ensemble": self.ensemble.to_dict(),
             "scenarios": [s.to_dict() for s in self.scenarios], "cost_spec": self.cost_spec.to_dict(),
             "plan": self.plan.to_dict(), "options": self.options, "truncated": self.truncated,
@@ -315,7 +327,8 @@ class TuneResult:
     def from_dict(cls, d: dict) -> "TuneResult":
         return cls(
             controller=ControllerDescription.from_dict(d["controller"]), cost=float(d["cost"]),
-            start_cost=float(d["start_cost"]), arithmetic=str(d["arithmetic"]),
+            start_cost=float(d["start_cost"]), program=FixedPointProgram.from_dict(d["program"]),
+            lut_report=dict(d["lut_report"]),
             pd=StageResult.from_dict(d["pd"]), flc=StageResult.from_dict(d["flc"]),
             finalists=tuple(d["finalists"]), ensemble=Ensemble.from_dict(d["ensemble"]),
             scenarios=tuple(Scenario.from_dict(s) for s in d["scenarios"]),
@@ -367,10 +380,10 @@ class FlcTuner:
         Cost weights and constraints (its quantile is taken from ``robust``).
     horizon : float
         Simulated seconds per run of the nonlinear search (the linear search uses 60 % of it).
-    final_controller : callable, optional
-        ``final_controller(descriptions) -> Controller`` for ``P`` descriptions
-        on ``P x m`` runs: the arithmetic the finalists are verified with.
-        Default: :func:`twsbr.tuning.final.final_bank` (bit-exact fixed point).
+    compiler : callable, optional
+        ``compiler(description) -> (FixedPointProgram, report dict)``: how the
+        final table is built. Default :func:`twsbr.tuning.final.compile_program`
+        (the ``twsbr lut`` compiler with its default options).
     progress : callable, optional
         Called with ``(stage, phase, generation, total, best, elapsed, remaining)``.
     """
@@ -378,7 +391,7 @@ class FlcTuner:
     def __init__(self, *, start="pd7x7", tune=("gains", "mfs"), against=MODELS, robust=None, scenarios=None,
                  budget="60s", plan: SearchPlan | None = None, seed: int = 1, workers: int | None = None,
                  executor=None, optimizer: str = "de", cost: CostSpec | None = None, horizon: float = 5.0,
-                 final_controller=None, progress=None):
+                 compiler=None, progress=None):
         self.start = start
         self.tune = tune
         self.against = against
@@ -392,7 +405,7 @@ class FlcTuner:
         self.optimizer = optimizer
         self.cost = cost
         self.horizon = horizon
-        self.final_controller = final_controller
+        self.compiler = compiler
         self.progress = progress
 
     # -- option handling --------------------------------------------------------
@@ -486,35 +499,44 @@ class FlcTuner:
             x_pd = flc_space.from_pd(pd_params)
             flc_stage, runners = self._stage("flc", flc_space, [x_pd, flc_space.x0()], 0.08, plan, against,
                                              common, lin_horizon, lin_nominal, objective, make_cb, seed)
-            # Finalists with the final controller arithmetic.
-            final_factory = self.final_controller
-            if final_factory is None:
-                from twsbr.tuning.final import final_bank as final_factory
-            finals = [np.asarray(flc_stage.x)] + [np.asarray(x) for x in runners]
-            finals = _unique_rows(finals)[: plan.finalists]
-            fin_problem = TuningProblem(_FinalSpace(flc_space, final_factory), model="nonlinear",
-                                        horizon=self.horizon, **common)
-            fin_costs = evaluate(fin_problem, np.vstack(finals + [flc_space.x0()]), executor=executor)
-            start_cost = float(fin_costs[-1])
-            fin_costs = fin_costs[:-1]
-            order = np.argsort(fin_costs, kind="stable")
-            best = finals[int(order[0])]
+            # The best candidates (fixed-point arithmetic, candidate tables), best first; the first
+            # whose compiled table (what `twsbr lut` builds) keeps the robot up is the result.
+            finals = _unique_rows([np.asarray(flc_stage.x)] + [np.asarray(x) for x in runners])[: plan.finalists]
+            fixed_problem = TuningProblem(flc_space.with_arithmetic("fixed"), model="nonlinear",
+                                          horizon=self.horizon, **common)
+            cand_costs = evaluate(fixed_problem, np.vstack(finals + [flc_space.x0()]), executor=executor)
+            start_cost = float(cand_costs[-1])
+            order = [int(i) for i in np.argsort(cand_costs[:-1], kind="stable")]
+            compiler = self.compiler or compile_program
+            chosen = None
+            finalists = []
+            for i in order:
+                desc_i = flc_space.describe(finals[i])
+                program, lut_report = compiler(desc_i)
+                c = float(evaluate(_ProgramProblem(program, fixed_problem), np.zeros((1, 1)))[0])
+                finalists.append({"candidate_cost": float(cand_costs[i]), "compiled_cost": c,
+                                  "lut": {k: lut_report.get(k) for k in ("shape", "bytes", "max_error", "met")}})
+                if chosen is None or c < chosen[1]:
+                    chosen = (i, c, program, lut_report)
+                if c < FALL_PENALTY:
+                    break
+            best = finals[chosen[0]]
         finally:
             if own_pool is not None:
                 own_pool.shutdown()
         desc = flc_space.describe(best)
         desc = desc.replace(name="tuned", notes=f"twsbr tune: start {getattr(start, 'name', start)}, "
                                                 f"tune {','.join(tune)}, seed {seed}")
-        flc_stage = StageResult(flc_stage.name, tuple(float(v) for v in best), float(fin_costs[order[0]]),
+        flc_stage = StageResult(flc_stage.name, tuple(float(v) for v in best), chosen[1],
                                 flc_space.parameters(best), flc_stage.evaluations, flc_stage.history)
         pd_stage = StageResult(pd_stage.name, pd_stage.x, pd_stage.cost, pd_params, pd_stage.evaluations,
                                pd_stage.history)
         options = {"start": getattr(start, "name", str(self.start)), "tune": list(tune), "against": list(against),
                    "robust": robust.to_dict(), "seed": seed, "optimizer": self.optimizer, "horizon": self.horizon,
                    "budget_seconds": budget_s}
-        return TuneResult(controller=desc, cost=float(fin_costs[order[0]]), start_cost=start_cost,
-                          arithmetic=getattr(final_factory, "arithmetic", "fixed"), pd=pd_stage, flc=flc_stage,
-                          finalists=tuple(float(fin_costs[i]) for i in order), ensemble=ens, scenarios=scen,
+        return TuneResult(controller=desc, cost=chosen[1], start_cost=start_cost, program=chosen[2],
+                          lut_report=chosen[3], pd=pd_stage, flc=flc_stage,
+                          finalists=tuple(finalists), ensemble=ens, scenarios=scen,
                           cost_spec=cost, plan=plan, options=options, truncated=state["truncated"],
                           seconds=time.perf_counter() - t0)
 
@@ -528,12 +550,13 @@ class FlcTuner:
         init = None
         best_x, best_cost = x0[0], math.inf
         runners = []
+        nl_space = space.with_arithmetic("fixed") if isinstance(space, FlcSpace) else space
         for phase in ("linear", "nonlinear"):
             gens = getattr(plan, f"{name}_{phase}")
             if phase not in against:
                 continue
             horizon = lin_horizon if phase == "linear" else self.horizon
-            problem = TuningProblem(space, model=phase, horizon=horizon,
+            problem = TuningProblem(space if phase == "linear" else nl_space, model=phase, horizon=horizon,
                                     linear_nominal=lin_nominal if phase == "linear" else None, **common)
             opt = make_optimizer(self.optimizer, generations=gens, popsize=pop,
                                  init_sigma=sigma if init is None else None)
@@ -548,7 +571,7 @@ class FlcTuner:
             if phase == "linear":
                 # Costs on the linear model do not carry over.
                 best_cost = math.inf
-        problem = TuningProblem(space, model="nonlinear", horizon=self.horizon, **common)
+        problem = TuningProblem(nl_space, model="nonlinear", horizon=self.horizon, **common)
         pol = compass_polish(objective(problem), best_x, None if not math.isfinite(best_cost) else best_cost,
                              iterations=getattr(plan, f"{name}_polish"), step=0.04,
                              callback=make_cb(name, "polish"), phase=f"{name}/polish")
@@ -567,13 +590,19 @@ def _unique_rows(rows):
     return out
 
 
-class _FinalSpace:
-    """A search space whose population controller is the final arithmetic."""
+class _ProgramSpace:
+    """A one-point "space" whose controller is a fixed firmware program."""
 
-    def __init__(self, space: FlcSpace, factory):
-        self.space = space
-        self.factory = factory
-        self.n = space.n
+    n = 1
+
+    def __init__(self, program):
+        self.program = program
 
     def bank(self, X):
-        return self.factory([self.space.describe(x) for x in np.atleast_2d(X)])
+        return firmware_controller([self.program] * len(np.atleast_2d(X)))
+
+
+def _ProgramProblem(program, like: TuningProblem) -> TuningProblem:
+    """``like`` with the controller replaced by ``program``."""
+    return TuningProblem(_ProgramSpace(program), like.plants, like.scenarios, model=like.model,
+                         horizon=like.horizon, cost=like.cost, sensors=like.sensors, seed=like.seed, rate=like.rate)
