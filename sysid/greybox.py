@@ -351,11 +351,22 @@ class GreyBoxEstimator:
         RK4 steps per tick.
     rel_tol : float
         Relative standard error above which a parameter is flagged not identifiable.
+    whiten : sequence of str
+        Channels whose residuals get an AR(1) noise model (prewhitening).
+    inflate : dict, optional
+        Factor on the residual standard deviation of each channel when
+        weighting (default ``{"enc": 3}``: encoder quantization fed back by the
+        controller's speed path is coloured and correlated with the command,
+        so white-noise weighting would overstate its information and bias the
+        fit).
+    block : float
+        Length of the blocks of consecutive windows the robust covariance is
+        clustered over [s].
     """
 
     def __init__(self, known: RobotParams, *, setup: SensorSetup | None = None, fixed=(), window=None,
                  growth: float = 40.0, max_iter: int = 30, coarse_windows: int = 40, substeps: int = 2,
-                 rel_tol: float = 0.25):
+                 rel_tol: float = 0.25, whiten=(), inflate=None, block: float = 2.0):
         self.known = known
         self.setup = setup or SensorSetup()
         self.fixed = tuple(fixed)
@@ -366,6 +377,10 @@ class GreyBoxEstimator:
         self.substeps = substeps
         self.rel_tol = rel_tol
         self._verbose = False
+        self.whiten = tuple(whiten)
+        self.block = float(block)
+        self.inflate = dict({"enc": 3.0} if inflate is None else inflate)
+        self._rho = {}
         self._sub = substeps
 
     # -- set-up -------------------------------------------------------------
@@ -410,14 +425,35 @@ class GreyBoxEstimator:
             out[c] = np.nan_to_num(e, nan=1e3, posinf=1e3, neginf=-1e3)
         return out
 
-    @staticmethod
-    def _weighted(win, err, wts):
-        S = win.U.shape[0]
-        return np.stack([err[c] * wts[c] for c in win.channels], axis=-1).reshape(S, -1)
+    def _filt(self, c, x, mask):
+        """Prewhitening of channel ``c`` along the window axis (last): ``x_t - rho x_{t-1}``."""
+        rho = self._rho.get(c, 0.0)
+        if rho == 0.0:
+            return x
+        y = x.copy()
+        y[..., 1:] -= rho * x[..., :-1]
+        y[..., 0] *= math.sqrt(max(1.0 - rho * rho, 1e-6))
+        return y * mask
 
-    @staticmethod
-    def _rms(win, err):
-        return {c: float(np.sqrt(np.sum(err[c] ** 2) / max(np.sum(win.M[c]), 1.0))) for c in win.channels}
+    def _weighted(self, win, err, wts):
+        S = win.U.shape[0]
+        return np.stack([self._filt(c, err[c], win.M[c]) * wts[c] for c in win.channels],
+                        axis=-1).reshape(S, -1)
+
+    def _rms(self, win, err):
+        return {c: float(np.sqrt(np.sum(self._filt(c, err[c], win.M[c]) ** 2) / max(np.sum(win.M[c]), 1.0)))
+                for c in win.channels}
+
+    def _update_rho(self, win, err):
+        """Lag-1 autocorrelation of each prewhitened channel's residuals (the AR(1) noise model)."""
+        for c in self.whiten:
+            if c not in win.channels:
+                continue
+            e, m = err[c], win.M[c]
+            both = m[:, 1:] * m[:, :-1]
+            num = float(np.sum(e[:, 1:] * e[:, :-1] * both))
+            den = float(np.sum(e[:, :-1] ** 2 * both))
+            self._rho[c] = float(np.clip(num / den, 0.0, 0.98)) if den > 0 else 0.0
 
     def _jacobian(self, win, names, theta, z, base, wts):
         S, L = win.U.shape
@@ -441,10 +477,18 @@ class GreyBoxEstimator:
         Yh = np.stack([pred[c] for c in chans], axis=-1)  # (S, B, L, C)
         Yh = np.nan_to_num(Yh, nan=0.0, posinf=0.0, neginf=0.0)
         D = (Yh[:, 1:] - Yh[:, :1]) * W[:, None]
-        Jp = (D[:, :Pn] / hp[None, :, None, None]).reshape(S, Pn, -1).transpose(0, 2, 1)
-        Jz = (D[:, Pn:] / hz[None, :, None, None]).reshape(S, 4, -1).transpose(0, 2, 1)
         Y = np.stack([win.Y[c] for c in chans], axis=-1)
-        r = np.where(W > 0, (Y - Yh[:, 0]) * W, 0.0).reshape(S, -1)
+        R0 = np.where(W > 0, (Y - Yh[:, 0]) * W, 0.0)
+        for j, c in enumerate(chans):
+            if self._rho.get(c, 0.0):
+                D[..., j] = self._filt(c, D[..., j].transpose(0, 1, 2), win.M[c][:, None, :])
+                R0[..., j] = self._filt(c, R0[..., j], win.M[c])
+        if Pn:
+            Jp = (D[:, :Pn] / hp[None, :, None, None]).reshape(S, Pn, -1).transpose(0, 2, 1)
+        else:
+            Jp = np.zeros((S, D.shape[2] * D.shape[3], 0))
+        Jz = (D[:, Pn:] / hz[None, :, None, None]).reshape(S, 4, -1).transpose(0, 2, 1)
+        r = R0.reshape(S, -1)
         return Jp, Jz, r
 
     def _lm(self, win, names, theta, z, base, wts, *, max_iter, fit_params=True, adapt=False, lam=1e-3):
@@ -454,8 +498,12 @@ class GreyBoxEstimator:
         err = self._errors(win, self._predict(win, names, theta, z[:, None, :], base))
 
         def reweight(err):
-            new = {c: 1.0 / max(sd, 1e-12) for c, sd in self._rms(win, err).items()}
-            if all(abs(new[c] / wts[c] - 1.0) <= 0.03 for c in new):
+            old_rho = dict(self._rho)
+            self._update_rho(win, err)
+            new = {c: 1.0 / max(sd, 1e-12) / self.inflate.get(c, 1.0) for c, sd in self._rms(win, err).items()}
+            if all(abs(new[c] / wts[c] - 1.0) <= 0.03 for c in new) and all(
+                    abs(self._rho.get(c, 0.0) - old_rho.get(c, 0.0)) < 0.02 for c in self._rho):
+                self._rho = old_rho
                 return False
             wts.update(new)
             return True
@@ -527,6 +575,7 @@ class GreyBoxEstimator:
             Starting values of the nuisance parameters.
         """
         t_start = time.perf_counter()
+        self._rho = {}
         nuisance = dict(nuisance or {})
         channels = obs_list[0].channels
         names = self._free_names(channels)
@@ -577,7 +626,10 @@ class GreyBoxEstimator:
                                                  adapt=True, lam=1e-4)
         iters += it
         Jp, Jz, r = self._jacobian(win, names, theta, z, base, wts)
-        cov = profiled_covariance(Jp, Jz, r, names)
+        # Robust covariance clustered over blocks of consecutive windows (~block seconds).
+        per = max(int(round(self.block / (L * dt))), 1)
+        groups = win.start[:, 0] * 1_000_000 + win.start[:, 1] // (per * L)
+        cov = profiled_covariance(Jp, Jz, r, names, groups=groups)
         values = dict(zip(names, theta.tolist()))
         abs_tol = {"dead": 1.0, "coulomb": max(values.get("Ku", base["Ku"]), 1e-7) * 1.0,
                    "gyro_bias": 1e-3, "accel_offset": 2e-3, "imu_height": 0.01, "filter_weight": 0.005}

@@ -226,18 +226,30 @@ def smooth(y: np.ndarray, dt: float, cutoff: float, order: int = 2) -> np.ndarra
     return sosfiltfilt(sos, y, padlen=pad)
 
 
-def estimate_filter_weight(theta_cf, omega_fw, accel, dt) -> float:
+def estimate_filter_weight(theta_cf, omega_fw, accel, dt) -> tuple[float, float]:
     """Least-squares complementary-filter weight from the logged estimate and the raw accelerometer.
 
-    ``theta_k - theta_{k-1} - omega_k dt = (1 - a) (accel_k - theta_{k-1} - omega_k dt)``.
+    ``theta_k - theta_{k-1} - omega_k dt = (1 - a) (accel_k - theta_{k-1} - omega_k dt) + c``;
+    the constant ``c = -a b dt`` absorbs a rate offset ``b`` between the logged
+    ``omega`` and the rate the firmware integrated (e.g. a log whose omega
+    column is the raw, uncalibrated gyro).
+
+    Returns
+    -------
+    a : float
+        Filter weight on the gyro (nan if not determined).
+    c : float
+        Constant term [rad per tick].
     """
     pred = theta_cf[:-1] + omega_fw[1:] * dt
     lhs = theta_cf[1:] - pred
     rhs = accel[1:] - pred
-    den = float(rhs @ rhs)
-    if den <= 0:
-        return float("nan")
-    return float(1.0 - (rhs @ lhs) / den)
+    X = np.column_stack([rhs, np.ones_like(rhs)])
+    ok = np.all(np.isfinite(X), axis=1) & np.isfinite(lhs)
+    if ok.sum() < 10 or float(np.var(rhs[ok])) <= 0:
+        return float("nan"), 0.0
+    coef = np.linalg.lstsq(X[ok], lhs[ok], rcond=None)[0]
+    return float(1.0 - coef[0]), float(coef[1])
 
 
 def reconstruct_states(obs: Observations, known: RobotParams, *, imu_height: float, gyro_bias: float,

@@ -176,7 +176,7 @@ def profiled_normal_equations(Jp, Jz, r, *, damping: float = 0.0, active=None):
     return dp, dz, H, g_s
 
 
-def profiled_covariance(Jp, Jz, r, names, *, dof: int | None = None) -> CovarianceResult:
+def profiled_covariance(Jp, Jz, r, names, *, dof: int | None = None, groups=None) -> CovarianceResult:
     """Covariances of the shared parameters at the optimum (see module docstring).
 
     Parameters
@@ -187,6 +187,10 @@ def profiled_covariance(Jp, Jz, r, names, *, dof: int | None = None) -> Covarian
     names : sequence of str
     dof : int, optional
         Number of residuals minus parameters (default from the shapes).
+    groups : ndarray of int (S,), optional
+        Cluster of each window for the robust covariance (default: each window
+        its own). Consecutive windows grouped into blocks of a few seconds
+        keep it honest when errors are correlated across window boundaries.
     """
     S, n, P = Jp.shape
     _, _, H, g_s = profiled_normal_equations(Jp, Jz, r)
@@ -204,8 +208,16 @@ def profiled_covariance(Jp, Jz, r, names, *, dof: int | None = None) -> Covarian
         Hinv = np.linalg.pinv(Hs) / np.outer(d, d)
         cond = float("inf")
     classical = sigma2 * Hinv
-    g_c = g_s - g_s.mean(axis=0, keepdims=True)
-    meat = g_c.T @ g_c * (S / max(S - 1, 1))
+    if groups is not None:
+        groups = np.asarray(groups)
+        uniq, inv = np.unique(groups, return_inverse=True)
+        g_b = np.zeros((uniq.size, P))
+        np.add.at(g_b, inv, g_s)
+    else:
+        g_b = g_s
+    G = g_b.shape[0]
+    g_c = g_b - g_b.mean(axis=0, keepdims=True)
+    meat = g_c.T @ g_c * (G / max(G - 1, 1))
     robust = Hinv @ meat @ Hinv
     # Report the larger variance per parameter, keeping the robust correlations.
     sc = np.sqrt(np.maximum(np.diag(classical), 0.0))
