@@ -245,7 +245,7 @@ class FloatFLCBank(Controller, _SpeedPathMixin):
         m = batch // self.P
         self.m = m
         self._I = np.zeros((self.P, m))
-        self._u_prev = np.zeros((self.P, m))
+        self._s_prev = np.zeros((self.P, m))
         self._speed_reset(self.P, m)
 
     def step(self, meas: Measurements) -> np.ndarray:
@@ -255,16 +255,15 @@ class FloatFLCBank(Controller, _SpeedPathMixin):
         xe = np.clip(self.kp_s * e, self.e_lo, self.e_hi)
         xd = np.clip(self.kd_s * de, self.d_lo, self.d_hi)
         uf = self.out_gain * interpolate(self.tables, xe, xd)
-        # Integral with conditional anti-windup and clamp.
-        push = self.Ki * e
-        blocked = ((self._u_prev >= _LIMIT) & (push > 0)) | ((self._u_prev <= -_LIMIT) & (push < 0))
+        # Integral with conditional anti-windup (the previous unclipped sum) and clamp.
+        blocked = ((self._s_prev > _LIMIT) & (e > 0)) | ((self._s_prev < -_LIMIT) & (e < 0))
         self._I += np.where(blocked, 0.0, e * meas.dt)
         with np.errstate(divide="ignore", invalid="ignore"):
             ilim = np.where(self.Ki > 0, self.integral_limit / self.Ki, np.inf)
         np.clip(self._I, -ilim, ilim, out=self._I)
         u = uf + self.Ki * self._I + self._speed_term(meas.speed.reshape(P, m), meas.dt)
+        self._s_prev = u.copy()
         np.clip(u, -_LIMIT, _LIMIT, out=u)
-        self._u_prev = u
         return u.reshape(-1)
 
 
