@@ -273,10 +273,17 @@ def compile_lut(desc: ControllerDescription, *, max_error: float = 0.01, budget:
     def f(xe, xd):
         return desc.flc_counts(xe, xd)
 
-    # Verification grid (never used for fitting): phase 0.29 in each cell.
-    GE, GD = np.meshgrid(_check_grid(ve.lo, ve.hi, check_points, 0.29),
-                         _check_grid(vd.lo, vd.hi, check_points, 0.29), indexing="ij")
-    ce, cd = GE.ravel(), GD.ravel()
+    # Verification (never used for fitting): two dense grids, one at phase
+    # 0.29 inside uniform cells, one uniform through the ends (it contains the
+    # MF vertices of uniform partitions, where the worst kinks sit).
+    grids = []
+    for phase_grid in ((_check_grid(ve.lo, ve.hi, check_points, 0.29),
+                        _check_grid(vd.lo, vd.hi, check_points, 0.29)),
+                       (np.linspace(ve.lo, ve.hi, check_points + 201), np.linspace(vd.lo, vd.hi, check_points + 201))):
+        GE, GD = np.meshgrid(*phase_grid, indexing="ij")
+        grids.append((GE.ravel(), GD.ravel()))
+    ce = np.concatenate([g[0] for g in grids])
+    cd = np.concatenate([g[1] for g in grids])
     cf = f(ce, cd)
     gen: list = []  # constraint-generation grid, built on first use
     solver_name = solver or "none"
@@ -344,7 +351,9 @@ def compile_lut(desc: ControllerDescription, *, max_error: float = 0.01, budget:
         nonlocal solver_name
         if not gen:
             solver_name = solver or lp_solver()
-            G1, G2 = np.meshgrid(_check_grid(ve.lo, ve.hi, 700), _check_grid(vd.lo, vd.hi, 700), indexing="ij")
+            g1 = np.union1d(_check_grid(ve.lo, ve.hi, 600), np.linspace(ve.lo, ve.hi, 601))
+            g2 = np.union1d(_check_grid(vd.lo, vd.hi, 600), np.linspace(vd.lo, vd.hi, 601))
+            G1, G2 = np.meshgrid(g1, g2, indexing="ij")
             gen.extend([G1.ravel(), G2.ravel()])
             gen.append(f(gen[0], gen[1]))
         be_q, bd_q = breakpoints(n)
