@@ -23,8 +23,9 @@ compared with, whose filter also starts from the held robot's tilt.
 
 from __future__ import annotations
 
-import os
 import math
+import os
+import select
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -38,7 +39,12 @@ from twsbr.plant.scenario import Scenario
 from twsbr.plant.sensors import SensorConfig, imu_raw
 from twsbr.plant.simulate import Simulator
 
-__all__ = ["CoreController", "PilResult", "run_pil", "FAULT_NACK", "FAULT_RESET"]
+__all__ = ["CoreController", "PilResult", "run_pil", "python_reference", "compare", "FAULT_NACK", "FAULT_RESET",
+           "THETA_TOLERANCE"]
+
+#: Documented agreement of the processor-in-the-loop tilt with the Python simulation of the same
+#: controller over 10 s from 0.1 rad (docs/firmware.md): max |delta theta| [rad] and RMS [rad].
+THETA_TOLERANCE = {"max": 0.02, "rms": 0.005}
 
 
 class CoreController(Controller):
@@ -57,7 +63,9 @@ class CoreController(Controller):
         self.ref.reset()
 
     def step(self, meas: Measurements) -> np.ndarray:
-        q = lambda x, lsb: np.clip(np.rint(np.asarray(x) / lsb), -32768, 32767).astype(np.int64)  # noqa: E731
+        def q(x, lsb):  # round half up, saturate (as twsbr.fuzzy.fixed_point.quantize)
+            return np.clip(np.floor(np.asarray(x, dtype=float) / lsb + 0.5), -32768, 32767).astype(np.int64)
+
         u = self.ref.step(q(meas.theta, self.core.theta_lsb), q(meas.omega, self.core.omega_lsb),
                           q(meas.speed, self.core.speed_lsb))
         return np.asarray(u, dtype=float)
@@ -112,6 +120,12 @@ class PilResult:
     @property
     def theta(self) -> np.ndarray:
         return self.state[:, 1]
+
+    @property
+    def r(self) -> np.ndarray:
+        """Excitation applied at each tick (from TELEMETRY; 0 where a frame is missing)."""
+        tb = self.telemetry_by_tick()
+        return np.array([tb[k].r if k in tb else 0 for k in range(len(self.t))], dtype=np.int64)
 
     def telemetry_by_tick(self) -> dict:
         """Telemetry frames indexed by tick since ``t = 0`` (the boot tick counter minus the calibration)."""
@@ -198,8 +212,12 @@ def run_pil(elf, cfg, *, params: RobotParams | None = None, scenario: Scenario |
             uart += reply.uart
             frames.extend(deframer.feed(reply.uart))
             if serial_port is not None:
-                if reply.uart:
-                    os.write(serial_port, reply.uart)
+                view = memoryview(reply.uart)
+                while view:
+                    try:
+                        view = view[os.write(serial_port, view):]
+                    except BlockingIOError:
+                        select.select([], [serial_port], [], 0.05)
                 try:
                     host = os.read(serial_port, 4096)
                 except BlockingIOError:
@@ -258,3 +276,47 @@ def run_pil(elf, cfg, *, params: RobotParams | None = None, scenario: Scenario |
                      tick_cycles=np.array(out_tick), ctrl_cycles=np.array(out_ctrl), inputs=inputs,
                      telemetry=telemetry, events=events, hellos=hellos, calib_ticks=calib,
                      resets=replies[-1].resets, uart=bytes(uart), registers=regs)
+
+
+def python_reference(core, cfg, *, params: RobotParams | None = None, scenario: Scenario | None = None,
+                     sensors: SensorConfig | None = None, duration: float = 10.0, excitation=None):
+    """The Python simulation of the same controller (``twsbr.plant.simulate``), for :func:`compare`.
+
+    ``excitation``: the r the firmware applied (``PilResult.r``), added to the controller output.
+    """
+    from twsbr.plant.simulate import simulate
+
+    controller = None
+    if getattr(core, "name", "") == "lut-flc":
+        from twsbr.fuzzy.controllers import LutController
+
+        controller = LutController(core.program)
+    else:
+        controller = CoreController(core)
+    return simulate(params or RobotParams(), controller, scenario=scenario if scenario is not None else Scenario(tilt=0.1),
+                    sensors=sensors or SensorConfig(), duration=duration, rate=cfg.rate, fall_angle=math.pi / 2,
+                    excitation=None if excitation is None else np.asarray(excitation, dtype=float))
+
+
+def compare(pil: PilResult, ref) -> dict:
+    """Agreement of the PIL run with the Python simulation ``ref`` (a SimResult of one robot)."""
+    n = min(len(pil.t), ref.states.shape[1])
+    th_pil = pil.theta[:n]
+    th_sim = ref.states[0, :n, 1]
+    d = th_pil - th_sim
+    tail = slice(max(0, n - int(1.0 / (pil.t[1] - pil.t[0]))), n) if n > 1 else slice(0, n)
+    return {
+        "ticks": int(n),
+        "theta_max_abs_diff": float(np.max(np.abs(d))),
+        "theta_rms_diff": float(np.sqrt(np.mean(d * d))),
+        "pwm_max_abs_diff": int(np.max(np.abs(pil.pwm[:n] - ref.u[0, :n]))),
+        "pil_theta_final": float(th_pil[-1]),
+        "sim_theta_final": float(th_sim[-1]),
+        "pil_balanced": bool(np.all(np.abs(th_pil) < math.radians(45)) and np.max(np.abs(th_pil[tail])) < 0.05),
+        "sim_balanced": bool(np.all(np.abs(th_sim) < math.radians(45)) and np.max(np.abs(th_sim[tail])) < 0.05),
+        "tick_cycles_max": int(np.max(pil.tick_cycles)),
+        "control_cycles_max": int(np.max(pil.ctrl_cycles)),
+        "tolerance": dict(THETA_TOLERANCE),
+        "within_tolerance": bool(np.max(np.abs(d)) <= THETA_TOLERANCE["max"]
+                                 and np.sqrt(np.mean(d * d)) <= THETA_TOLERANCE["rms"]),
+    }
