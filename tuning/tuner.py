@@ -513,6 +513,7 @@ class FlcTuner:
             for i in order:
                 desc_i = flc_space.describe(finals[i])
                 program, lut_report = compiler(desc_i)
+                lut_report = _plain({k: v for k, v in lut_report.items() if k != "seconds"})
                 c = float(evaluate(_ProgramProblem(program, fixed_problem), np.zeros((1, 1)))[0])
                 finalists.append({"candidate_cost": float(cand_costs[i]), "compiled_cost": c,
                                   "lut": {k: lut_report.get(k) for k in ("shape", "bytes", "max_error", "met")}})
@@ -580,6 +581,21 @@ class FlcTuner:
         result = StageResult(name, tuple(float(v) for v in pol.x), float(pol.cost), space.parameters(pol.x), evals,
                              tuple(history))
         return result, runners[:8]
+
+
+def _plain(obj):
+    """JSON-plain copy: tuples -> lists, numpy scalars -> Python, non-finite floats -> None."""
+    if isinstance(obj, dict):
+        return {str(k): _plain(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_plain(v) for v in obj]
+    if isinstance(obj, (np.floating, float)):
+        return float(obj) if math.isfinite(obj) else None
+    if isinstance(obj, np.integer):
+        return int(obj)
+    if isinstance(obj, np.bool_):
+        return bool(obj)
+    return obj
 
 
 def _unique_rows(rows):

@@ -1,0 +1,106 @@
+"""The tuner end to end with small plans: determinism, process pool, result round trip, CLI."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from twsbr.errors import FileFormatError, ParameterError
+from twsbr.fuzzy.description import load_controller, save_controller
+from twsbr.plant import RobotParams
+from twsbr.tuning.modelfile import TuningModel, save_model
+from twsbr.tuning.tuner import COST_MODEL, FlcTuner, SearchPlan, TuneResult, parse_budget
+
+SMALL = SearchPlan(popsize=6, pd_linear=2, pd_nonlinear=1, pd_polish=1, flc_linear=2, flc_nonlinear=1,
+                   flc_polish=1, finalists=2)
+OPTS = dict(start="sugeno7x7", robust="mass=+50%,ci=1", scenarios="tilt=0.1,tilt=0.2", horizon=1.5, plan=SMALL)
+
+
+@pytest.fixture(scope="module")
+def model():
+    return TuningModel.from_params(RobotParams(), rel_std=0.03)
+
+
+@pytest.fixture(scope="module")
+def small_result(model):
+    return FlcTuner(seed=3, **OPTS).fit(model)
+
+
+def test_same_seed_gives_byte_identical_controller_files(model, small_result, tmp_path):
+    again = FlcTuner(seed=3, **OPTS).fit(model)
+    save_controller(tmp_path / "a.json", small_result.controller)
+    save_controller(tmp_path / "b.json", again.controller)
+    assert (tmp_path / "a.json").read_bytes() == (tmp_path / "b.json").read_bytes()
+    assert again.cost == small_result.cost and again.pd.x == small_result.pd.x
+    other = FlcTuner(seed=4, **OPTS).fit(model)
+    assert other.flc.x != small_result.flc.x
+
+
+def test_workers_do_not_change_the_result(model, small_result):
+    pooled = FlcTuner(seed=3, workers=2, **OPTS).fit(model)
+    assert pooled.controller.to_dict() == small_result.controller.to_dict()
+    assert pooled.cost == small_result.cost
+
+
+def test_result_contents_and_round_trip(small_result):
+    r = small_result
+    assert r.cost < 1000 and np.isfinite(r.pd.cost)          # stays up in every run
+    assert r.lut_report["exact"] and r.lut_report["met"]      # Sugeno: exact table
+    phases = {g.phase for g in r.history}
+    assert {"pd/linear", "pd/nonlinear", "pd/polish", "flc/linear", "flc/nonlinear", "flc/polish"} <= phases
+    d = json.loads(json.dumps(r.to_dict()))
+    back = TuneResult.from_dict(d)
+    assert back.to_dict() == r.to_dict()
+    assert len(r.ensemble) == 3 and len(r.scenarios) == 2
+
+
+def test_budget_becomes_a_fixed_plan():
+    kw = dict(runs=16, steps_linear=600, steps_nonlinear=1000, n_pd=5, n_flc=19)
+    a = SearchPlan.from_budget(60.0, **kw)
+    assert a == SearchPlan.from_budget(60.0, **kw)
+    assert SearchPlan.from_budget(120.0, **kw).flc_nonlinear > a.flc_nonlinear
+    assert a.estimate(**kw) <= 60.0 * 1.05
+    assert parse_budget("2m") == 120.0 and parse_budget("45s") == 45.0 and parse_budget(30) == 30.0
+    for bad in ("-1s", "soon", "0"):
+        with pytest.raises(ParameterError):
+            parse_budget(bad)
+    assert set(COST_MODEL) == {"linear", "nonlinear"}
+
+
+def test_bad_options(model):
+    for kw in ({"tune": "gains,shapes"}, {"against": "quantum"}, {"robust": "mass"}, {"start": "nope"},
+               {"horizon": 0.1}):
+        with pytest.raises(ParameterError):
+            FlcTuner(**{**OPTS, **kw}).fit(model)
+
+
+def test_cli_tune_json_report_and_errors(model, tmp_path, capsys):
+    from twsbr.cli.tune import add_arguments, run
+    import argparse
+
+    save_model(tmp_path / "model.json", model)
+
+    def cli(argv):
+        p = argparse.ArgumentParser()
+        add_arguments(p)
+        return run(p.parse_args(argv))
+
+    out = tmp_path / "c.json"
+    rc = cli([str(tmp_path / "model.json"), "-o", str(out), "--start", "sugeno7x7", "--budget", "8s",
+              "--robust", "none", "--scenarios", "tilt=0.1", "--horizon", "1.5", "--json",
+              "--report", str(tmp_path / "r.html")])
+    assert rc == 0
+    captured = capsys.readouterr()
+    doc = json.loads(captured.out)
+    assert {"parameters", "comparison", "ensemble", "cost", "best_pd"} <= set(doc)
+    assert set(doc["comparison"]["metrics"]) == {"pid", "leadlag", "paper_flc", "lqr", "best_pd", "tuned_flc"}
+    assert "gen" in captured.err  # progress on stderr
+    load_controller(out)
+    html = (tmp_path / "r.html").read_text()
+    assert html.count("data:image/png;base64,") >= 6 and "tuned FLC" in html
+    # Bad input: a wrong kind of file.
+    save_controller(tmp_path / "not_model.json", load_controller(out))
+    with pytest.raises(FileFormatError):
+        cli([str(tmp_path / "not_model.json"), "-o", str(tmp_path / "x.json")])
