@@ -43,6 +43,7 @@ __all__ = [
     "FixedPointCore",
     "save_program",
     "load_program",
+    "reference_vectors",
 ]
 
 #: Tilt LSB [rad].
@@ -353,7 +354,7 @@ class FixedPointCore:
             self.th_prev = np.where(self.first, th, self.th_prev)
             dth = th - self.th_prev
             raw = _sat(_rs(self._c32(dth * pr.dth_m, "dth"), pr.dth_sh), _I16_MIN, _I16_MAX)
-            diff = self._c32((raw << VF_FRAC) - self.df, "de filter")
+            diff = self._c32(raw * (1 << VF_FRAC) - self.df, "de filter")
             self.df = self.df + ((pr.alpha_d * diff + (1 << (ALPHA_BITS - 1))) >> ALPHA_BITS)
             d = _sat((self.df + (1 << (VF_FRAC - 1))) >> VF_FRAC, _I16_MIN, _I16_MAX)
             self.th_prev = th
@@ -365,7 +366,7 @@ class FixedPointCore:
         qe = _sat(_rs(self._c32(th * pr.kp_m, "Kp"), pr.kp_sh), lut.e.lo, lut.e.hi)
         qd = _sat(_rs(self._c32(d * pr.kd_m, "Kd"), pr.kd_sh), lut.d.lo, lut.d.hi)
         # 3. table
-        uf = lookup(lut, qe, qd) << (U_FRAC - lut.value_shift)
+        uf = lookup(lut, qe, qd) * (1 << (U_FRAC - lut.value_shift))
         # 4. integral with anti-windup
         if pr.ki_m != 0:
             if pr.conditional:
@@ -378,7 +379,7 @@ class FixedPointCore:
             ui = np.zeros_like(th)
         # 5. wheel-speed path
         if pr.kv_m != 0 or pr.kx_m != 0:
-            diff = (sp << VF_FRAC) - self.vf
+            diff = sp * (1 << VF_FRAC) - self.vf
             self.vf = self.vf + ((pr.alpha_v * diff + (1 << (ALPHA_BITS - 1))) >> ALPHA_BITS)
             self.pos = _sat(self.pos + sp, -pr.p_max, pr.p_max)
             uv = _rs(self._c32(self.vf * pr.kv_m, "Kv"), pr.kv_sh) + _rs(self.pos * pr.kx_m, pr.kx_sh)
@@ -391,3 +392,36 @@ class FixedPointCore:
         u = _sat(ur, -255, 255)
         self.sat = np.where(ur > 255, 1, np.where(ur < -255, -1, 0))
         return u
+
+
+def reference_vectors(program: FixedPointProgram, *, ticks: int = 2000, batch: int = 4, seed: int = 0) -> dict:
+    """Input sequences and the bit-exact outputs, for testing a C implementation.
+
+    Each of the ``batch`` columns is one run from ``twsbr_control_reset()``:
+    random walks of theta, omega and speed with occasional jumps to
+    large and extreme int16 values (saturating every path).
+
+    Returns
+    -------
+    dict
+        ``theta``, ``omega``, ``speed``, ``u``: int64 arrays of shape (ticks, batch).
+    """
+    rng = np.random.default_rng(seed)
+    shape = (int(ticks), int(batch))
+
+    def walk(step, span):
+        x = np.cumsum(rng.normal(0.0, step, shape), axis=0)
+        x = span * np.tanh(x / span)
+        jump = rng.random(shape) < 0.01
+        x = np.where(jump, rng.integers(_I16_MIN, _I16_MAX + 1, shape), x)
+        return np.clip(np.round(x), _I16_MIN, _I16_MAX).astype(np.int64)
+
+    th = walk(40.0, 3000.0)
+    om = walk(400.0, 20000.0)
+    sp = walk(20.0, 2000.0)
+    core = FixedPointCore(program, check=True)
+    core.reset(batch)
+    u = np.empty(shape, dtype=np.int64)
+    for k in range(shape[0]):
+        u[k] = core.step(th[k], om[k], sp[k])
+    return {"theta": th, "omega": om, "speed": sp, "u": u}

@@ -29,14 +29,15 @@ TABLE_MAX = 16383
 #: Largest breakpoint magnitude [axis LSB].
 AXIS_MAX = 16384
 _RCP_MAX = 65535
-_RSH_MAX = 23
+_RSH_MAX = 22
 
 
 def reciprocals(bp: np.ndarray) -> tuple[np.ndarray, int]:
     """Per-segment reciprocals and the axis shift of the fraction computation.
 
     ``rcp[i] = round(2**(FRAC_BITS + rsh) / (bp[i+1] - bp[i]))`` (round half
-    up), with the largest ``rsh <= 23`` that keeps every ``rcp`` <= 65535.
+    up), with the largest ``rsh <= 22`` that keeps every ``rcp`` <= 65535 (then
+    ``(q - bp[i]) * rcp[i] + 2**(rsh-1) < 2**31``).
 
     Returns
     -------
