@@ -58,12 +58,40 @@ __all__ = [
     "simulate_windows",
     "GreyBoxResult",
     "GreyBoxEstimator",
+    "PER_LOG",
+    "base_name",
+    "resolve_per_log",
+    "refit_nuisance",
 ]
 
 #: Physical parameters the grey-box fit can estimate.
 PHYSICAL = ("l", "Jc", "Ku", "mu0", "mu1", "dead", "coulomb")
 #: Sensor nuisance parameters.
 NUISANCE = ("gyro_bias", "accel_offset", "imu_height", "filter_weight")
+#: Nuisance parameters that differ per log (a power cycle): ``gyro_bias#1`` is log 1's.
+PER_LOG = ("gyro_bias", "accel_offset")
+
+
+def base_name(name: str) -> str:
+    """``gyro_bias#2`` -> ``gyro_bias``."""
+    return name.split("#", 1)[0]
+
+
+def resolve_per_log(P: dict, log: np.ndarray | None) -> dict:
+    """Replace per-log entries (``gyro_bias#i``) by one (S, B) array over the windows."""
+    out = dict(P)
+    for g in PER_LOG:
+        keys = [k for k in P if k.startswith(g + "#")]
+        if not keys:
+            continue
+        B = max(int(np.shape(P[k])[-1]) if np.ndim(P[k]) else 1 for k in keys)
+        arr = np.zeros((len(log), B))
+        for k in keys:
+            rows = log == int(k.split("#", 1)[1])
+            arr[rows] = np.broadcast_to(np.atleast_2d(np.asarray(P[k], dtype=float)), (1, B))
+            del out[k]
+        out[g] = arr
+    return out
 
 _TYPICAL = {"l": 0.02, "Jc": 8e-4, "Ku": 2.5e-3, "mu0": 0.1, "mu1": 0.01, "dead": 5.0, "coulomb": 2e-3,
             "gyro_bias": 0.02, "accel_offset": 0.01, "imu_height": 0.05, "filter_weight": 0.02}
@@ -103,6 +131,7 @@ class Windows:
     omega_fw: np.ndarray | None
     start: np.ndarray
     dt: float
+    log: np.ndarray | None = None
 
     @property
     def shape(self) -> tuple:
@@ -162,7 +191,8 @@ def make_windows(obs_list, length: int) -> Windows:
         if s == 0 and "accel" in channels:
             M["accel"][k, 0] = 0.0  # the command before the segment is not known
     return Windows(U=U, Uprev=Up, Y=Y, M=M, cf_prev=cf_prev, omega_fw=ofw,
-                   start=np.array([(i, s) for i, s, _ in spans], dtype=np.int64), dt=obs_list[0].dt)
+                   start=np.array([(i, s) for i, s, _ in spans], dtype=np.int64), dt=obs_list[0].dt,
+                   log=np.array([obs_list[i].log for i, _, _ in spans], dtype=np.int64))
 
 
 def simulate_windows(win: Windows, P: dict, z: np.ndarray, known: RobotParams, *, accel_lag: int = 1,
@@ -193,6 +223,8 @@ def simulate_windows(win: Windows, P: dict, z: np.ndarray, known: RobotParams, *
     """
     S, L = win.U.shape
     dt = win.dt
+    if win.log is not None:
+        P = resolve_per_log(P, win.log)
     pd_ = {"m": known.m, "M": known.M, "R": known.R, "Jw": known.Jw, "g": known.g,
            "l": P["l"], "Jc": P["Jc"], "mu0": P["mu0"], "mu1": P["mu1"], "coulomb": P["coulomb"]}
     Ku, dead = P["Ku"], P["dead"]
@@ -297,8 +329,23 @@ class GreyBoxResult:
     @property
     def nuisance(self) -> dict:
         """Estimated or fixed nuisance values by name."""
-        out = {k: v.value for k, v in self.estimates.items() if k in NUISANCE}
-        out.update({k: v for k, v in self.fixed.items() if k in NUISANCE})
+        out = {k: v.value for k, v in self.estimates.items() if base_name(k) in NUISANCE}
+        out.update({k: v for k, v in self.fixed.items() if base_name(k) in NUISANCE})
+        return out
+
+    def nuisance_for(self, log: int = 0) -> dict:
+        """Nuisance values with plain names for one log (its own gyro bias and offset)."""
+        out = {}
+        for k, v in self.nuisance.items():
+            b = base_name(k)
+            if k == b:
+                out.setdefault(b, v)
+            elif k == f"{b}#{log}":
+                out[b] = v
+        for g in PER_LOG:
+            if g not in out:
+                vals = [v for k, v in self.nuisance.items() if base_name(k) == g]
+                out[g] = float(np.mean(vals)) if vals else 0.0
         return out
 
     def to_dict(self) -> dict:
@@ -384,11 +431,12 @@ class GreyBoxEstimator:
         self._sub = substeps
 
     # -- set-up -------------------------------------------------------------
-    def _free_names(self, channels) -> list:
+    def _free_names(self, channels, logs=(0,)) -> list:
         names = [p for p in PHYSICAL if p not in self.fixed]
-        names.append("gyro_bias")
+        tag = (lambda g: [g]) if len(logs) == 1 else (lambda g: [f"{g}#{i}" for i in logs])  # noqa: E731
+        names += tag("gyro_bias")
         if "accel" in channels or "cf" in channels:
-            names.append("accel_offset")
+            names += tag("accel_offset")
             if self.setup.imu_height is None and "imu_height" not in self.fixed:
                 names.append("imu_height")
         if "cf" in channels and self.setup.filter_weight is None and "filter_weight" not in self.fixed:
@@ -459,7 +507,7 @@ class GreyBoxEstimator:
         S, L = win.U.shape
         Pn = len(names)
         B = 1 + Pn + 4
-        hp = np.array([1e-6 * max(abs(t), _TYPICAL[n]) for n, t in zip(names, theta)])
+        hp = np.array([1e-6 * max(abs(t), _TYPICAL[base_name(n)]) for n, t in zip(names, theta)])
         bp = {}
         for i, n in enumerate(names):
             col = np.full((1, B), float(theta[i]))
@@ -493,8 +541,8 @@ class GreyBoxEstimator:
 
     def _lm(self, win, names, theta, z, base, wts, *, max_iter, fit_params=True, adapt=False, lam=1e-3):
         """Levenberg-Marquardt on (theta, z); with ``adapt`` the channel weights follow the residuals."""
-        lo = np.array([_LOWER[n] for n in names])
-        hi = np.array([_UPPER[n] for n in names])
+        lo = np.array([_LOWER[base_name(n)] for n in names])
+        hi = np.array([_UPPER[base_name(n)] for n in names])
         err = self._errors(win, self._predict(win, names, theta, z[:, None, :], base))
 
         def reweight(err):
@@ -578,12 +626,17 @@ class GreyBoxEstimator:
         self._rho = {}
         nuisance = dict(nuisance or {})
         channels = obs_list[0].channels
-        names = self._free_names(channels)
+        logs = sorted({o.log for o in obs_list})
+        names = self._free_names(channels, logs)
         base = {n: float(getattr(self.known, n)) for n in PHYSICAL}
         base.update({k: float(v) for k, v in initial.params.items() if k in PHYSICAL})
-        base.setdefault("gyro_bias", 0.0)
-        base["gyro_bias"] = float(nuisance.get("gyro_bias", 0.0))
-        base["accel_offset"] = float(nuisance.get("accel_offset", 0.0))
+        for g in PER_LOG:
+            base[g] = float(np.mean(list(nuisance[g].values()))) if isinstance(nuisance.get(g), dict) \
+                else float(nuisance.get(g, 0.0))
+            if len(logs) > 1:
+                for i in logs:
+                    v = nuisance.get(g, 0.0)
+                    base[f"{g}#{i}"] = float(v.get(i, base[g]) if isinstance(v, dict) else v)
         base["imu_height"] = float(self.setup.imu_height if self.setup.imu_height is not None
                                    else nuisance.get("imu_height", self.setup.imu_height_guess))
         base["filter_weight"] = float(self.setup.filter_weight if self.setup.filter_weight is not None
@@ -633,8 +686,9 @@ class GreyBoxEstimator:
         values = dict(zip(names, theta.tolist()))
         abs_tol = {"dead": 1.0, "coulomb": max(values.get("Ku", base["Ku"]), 1e-7) * 1.0,
                    "gyro_bias": 1e-3, "accel_offset": 2e-3, "imu_height": 0.01, "filter_weight": 0.005}
-        est = parameter_estimates(values, cov, lower=_LOWER, upper=_UPPER, units=_UNITS, rel_tol=self.rel_tol,
-                                  abs_tol=abs_tol)
+        expand = lambda d: {n: d[base_name(n)] for n in names if base_name(n) in d}  # noqa: E731
+        est = parameter_estimates(values, cov, lower=expand(_LOWER), upper=expand(_UPPER), units=expand(_UNITS),
+                                  rel_tol=self.rel_tol, abs_tol=expand(abs_tol))
         full = {n: base[n] for n in PHYSICAL}
         full.update({k: v for k, v in values.items() if k in PHYSICAL})
         params = self.known.replace(**full)
@@ -643,7 +697,7 @@ class GreyBoxEstimator:
         sigma = {c: float(np.sqrt(np.nanmean(resid[c] ** 2))) for c in channels}
         fixed = {n: base[n] for n in list(PHYSICAL) + list(NUISANCE) if n not in names
                  and (n in PHYSICAL or n in ("imu_height", "filter_weight"))}
-        nus = {k: v for k, v in values.items() if k in NUISANCE}
+        nus = {k: v for k, v in values.items() if base_name(k) in NUISANCE}
         setup = SensorSetup(counts_per_rev=self.setup.counts_per_rev,
                             imu_height=nus.get("imu_height", base["imu_height"]),
                             imu_height_guess=self.setup.imu_height_guess,
@@ -653,3 +707,43 @@ class GreyBoxEstimator:
         return GreyBoxResult(params=params, estimates=est, fixed=fixed, covariance=cov, sigma=sigma,
                              window=L * dt, windows=S, iterations=iters, converged=converged, cost=cost,
                              seconds=time.perf_counter() - t_start, setup=setup, residuals=resid)
+
+
+def refit_nuisance(result: GreyBoxResult, obs_list, *, max_iter: int = 10) -> dict:
+    """The gyro bias and accelerometer offset of another log of the same robot.
+
+    The sensor offsets change from one power cycle to the next, so a
+    validation log needs its own; the physical parameters (and the IMU
+    height, filter weight) stay at ``result``'s values.
+
+    Returns
+    -------
+    dict
+        ``gyro_bias`` [rad/s] and ``accel_offset`` [g] (when the log has an accelerometer channel).
+    """
+    params = result.params
+    nus = result.nuisance_for(0)
+    obs_list = [Observations(**{**o.__dict__, "log": 0}) for o in obs_list]
+    est = GreyBoxEstimator(params, setup=result.setup, fixed=PHYSICAL, window=result.window, substeps=2,
+                           inflate={c: 1.0 for c in result.sigma})
+    chans = obs_list[0].channels
+    names = ["gyro_bias"] + (["accel_offset"] if ("accel" in chans or "cf" in chans) else [])
+    base = {n: getattr(params, n) for n in PHYSICAL}
+    base.update({"gyro_bias": float(np.mean(np.concatenate([o.gyro for o in obs_list]))),
+                 "accel_offset": nus.get("accel_offset", 0.0),
+                 "imu_height": nus.get("imu_height", result.setup.imu_height or result.setup.imu_height_guess),
+                 "filter_weight": nus.get("filter_weight", result.setup.filter_weight
+                                          or result.setup.filter_weight_guess)})
+    L = max(int(round(result.window / obs_list[0].dt)), 8)
+    win = make_windows(obs_list, L)
+    states = [reconstruct_states(o, params, imu_height=base["imu_height"], gyro_bias=base["gyro_bias"],
+                                 accel_offset=base["accel_offset"], filter_weight=base["filter_weight"])
+              for o in obs_list]
+    z = np.array([(states[i]["x"][s], states[i]["theta"][s], states[i]["v"][s], states[i]["omega"][s])
+                  for i, s in win.start])
+    theta = np.array([base[n] for n in names])
+    wts = {c: 1.0 / max(sd, 1e-12) for c, sd in result.sigma.items() if c in chans}
+    est._sub = 2
+    theta, z, _, _, _ = est._lm(win, names, theta, z, base, wts, max_iter=3, fit_params=False)
+    theta, z, _, _, _ = est._lm(win, names, theta, z, base, wts, max_iter=max_iter, adapt=True)
+    return dict(zip(names, theta.tolist()))

@@ -113,6 +113,8 @@ class Observations:
         Wheel angle relative to the chassis [rad].
     x : ndarray or None
         The ``x`` column [m].
+    log : int
+        Index of the log the segment came from (per-log sensor nuisance).
     """
 
     t: np.ndarray
@@ -127,6 +129,7 @@ class Observations:
     omega_fw: np.ndarray | None
     alpha: np.ndarray | None
     x: np.ndarray | None
+    log: int = 0
 
     @property
     def n(self) -> int:
@@ -155,7 +158,7 @@ def _col(df: pd.DataFrame, name: str) -> np.ndarray | None:
 
 
 def observations(df: pd.DataFrame, known: RobotParams, setup: SensorSetup, *, u_prev: float | None = None,
-                 use_raw: bool = True) -> Observations:
+                 use_raw: bool = True, log: int = 0) -> Observations:
     """The measurements of one continuous segment of a canonical log.
 
     Parameters
@@ -169,6 +172,8 @@ def observations(df: pd.DataFrame, known: RobotParams, setup: SensorSetup, *, u_
         Command before the first row.
     use_raw : bool
         Use the raw IMU/encoder columns when present (else the firmware's).
+    log : int
+        Index of the log (logs have their own gyro bias and accelerometer offset).
     """
     t = _col(df, "t")
     u = _col(df, "u")
@@ -197,7 +202,7 @@ def observations(df: pd.DataFrame, known: RobotParams, setup: SensorSetup, *, u_
         alpha = x / known.R - theta_cf
     return Observations(t=t, dt=dt, u=u, u_prev=float(u[0] if u_prev is None else u_prev), r=_col(df, "r"),
                         gyro=gyro, gyro_raw=raw, accel=accel, theta_cf=theta_cf, omega_fw=omega,
-                        alpha=alpha, x=x)
+                        alpha=alpha, x=x, log=int(log))
 
 
 def accel_tilt_model(theta, omega, vdot, omegadot, *, imu_height, accel_offset=0.0, g=9.81):

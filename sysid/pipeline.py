@@ -32,13 +32,15 @@ from twsbr.plant.params import PARAM_UNITS, RobotParams
 from twsbr.plant.sensors import SensorConfig
 from twsbr.sysid.blackbox import PBSID, BlackBoxModel, one_step_residuals, predict_kstep
 from twsbr.sysid.diagnostics import LogDiagnostics, check_log
-from twsbr.sysid.greybox import NUISANCE, PHYSICAL, GreyBoxEstimator, GreyBoxResult
+from twsbr.sysid.greybox import NUISANCE, PHYSICAL, GreyBoxEstimator, GreyBoxResult, base_name, refit_nuisance
 from twsbr.sysid.initial import EquationErrorLS
 from twsbr.sysid.measurements import SensorSetup, observations
 from twsbr.sysid.segments import resample_uniform, sampling_stats, split_segments
 from twsbr.sysid.validation import (
     FIT_KEYS,
+    GreyBoxPredictions,
     cross_correlation,
+    disturbance_mask,
     greybox_kstep,
     greybox_residuals,
     nrmse_fit,
@@ -183,12 +185,23 @@ class IdentificationResult:
         """Whiteness statistics without the long autocorrelation arrays."""
         out = {}
         for ch, w in self.whiteness.items():
-            if ch == "cross":
+            if not isinstance(w, dict):
+                out[ch] = w
+            elif ch == "cross":
                 out["cross"] = {c: {k: v for k, v in d.items() if k not in ("ccf", "lags")}
                                 for c, d in w.items()}
             else:
                 out[ch] = {k: v for k, v in w.items() if k != "acf"}
         return out
+
+
+def _drop_empty(df: pd.DataFrame) -> pd.DataFrame:
+    """Without the columns that hold no number at all (canonical columns a foreign log lacks)."""
+    empty = [c for c in df.columns if not pd.api.types.is_numeric_dtype(df[c]) or df[c].isna().all()]
+    keep = {"t", "u"}
+    out = df.drop(columns=[c for c in empty if c not in keep])
+    out.attrs = dict(df.attrs)
+    return out
 
 
 def _known_dict(p: RobotParams) -> dict:
@@ -213,8 +226,11 @@ def _holdout(frames, frac, min_rows):
             want -= len(last)
         else:
             cut = len(last) - want
-            est.append(last.iloc[:cut].reset_index(drop=True))
-            val.insert(0, last.iloc[cut:].reset_index(drop=True))
+            a, b = last.iloc[:cut].reset_index(drop=True), last.iloc[cut:].reset_index(drop=True)
+            a.attrs = dict(last.attrs)
+            b.attrs = dict(last.attrs)
+            est.append(a)
+            val.insert(0, b)
             want = 0
     if not est:
         return frames, []
@@ -305,8 +321,10 @@ def identify(logs, *, known: RobotParams | None = None, sensors: SensorConfig | 
     logs = [logs] if isinstance(logs, pd.DataFrame) else list(logs)
     if not logs:
         raise IdentificationError("no log given")
+    logs = [_drop_empty(df) for df in logs]
     names = list(names) if names else [f"log {i + 1}" for i in range(len(logs))]
     vlogs = [] if validate is None else ([validate] if isinstance(validate, pd.DataFrame) else list(validate))
+    vlogs = [_drop_empty(df) for df in vlogs]
     warnings: list[str] = []
     timing: dict = {}
     # 1. Diagnostics.
@@ -333,11 +351,15 @@ def identify(logs, *, known: RobotParams | None = None, sensors: SensorConfig | 
         split = split_segments(df, center=center, fall_angle=config.fall_angle, log=i,
                                min_duration=2.0, gap_factor=1.5 if not hanging else 1e9)
         warnings.extend(f"{name}: {m}" for m in split.messages)
-        est_frames.extend(_frames(df, split))
+        for f in _frames(df, split):
+            f.attrs["log_index"] = i
+            est_frames.append(f)
     for i, df in enumerate(vlogs):
         split = split_segments(df, center=center, fall_angle=config.fall_angle, log=100 + i,
                                gap_factor=1.5 if not hanging else 1e9)
-        val_frames.extend(_frames(df, split))
+        for f in _frames(df, split):
+            f.attrs["log_index"] = 100 + i
+            val_frames.append(f)
     if not est_frames:
         raise IdentificationError("no continuous segment of at least 2 s without falls, gaps or NaN")
     validation = "validation log(s)" if vlogs else ""
@@ -367,19 +389,22 @@ def identify(logs, *, known: RobotParams | None = None, sensors: SensorConfig | 
                             filter_weight=sensors.filter_weight if filter_weight_known else None,
                             filter_weight_guess=sensors.filter_weight)
         t0 = time.perf_counter()
-        obs = []
-        for f in est_frames:
-            obs.append(observations(f, known, setup, use_raw=config.use_raw))
-        vobs = [observations(f, known, setup, use_raw=config.use_raw) for f in val_frames]
+        obs = [observations(f, known, setup, use_raw=config.use_raw, log=f.attrs.get("log_index", 0))
+               for f in est_frames]
+        vobs = [observations(f, known, setup, use_raw=config.use_raw, log=f.attrs.get("log_index", 0))
+                for f in val_frames]
         chans = obs[0].channels
         if "enc" not in chans:
             warnings.append("no wheel position (encoders or x): the wheel dynamics are weakly determined")
-        gyro_all = np.concatenate([o.gyro for o in obs])
-        bias0 = float(np.mean(gyro_all))
+        bias0 = {}
+        for o in obs:
+            bias0.setdefault(o.log, []).append(o.gyro)
+        bias0 = {i: float(np.mean(np.concatenate(v))) for i, v in bias0.items()}
         fixed = tuple(config.fixed)
         say(f"identify: initial estimate (constrained least squares) on {len(obs)} segment(s), "
             f"{sum(o.n for o in obs)} samples")
-        init = EquationErrorLS(known, fixed=fixed).fit(obs, imu_height=sensors.imu_height, gyro_bias=bias0,
+        init = EquationErrorLS(known, fixed=fixed).fit(obs, imu_height=sensors.imu_height,
+                                                       gyro_bias=float(np.mean(list(bias0.values()))),
                                                        filter_weight=sensors.filter_weight)
         timing["initial"] = time.perf_counter() - t0
         say("identify: grey-box prediction-error fit")
@@ -391,7 +416,7 @@ def identify(logs, *, known: RobotParams | None = None, sensors: SensorConfig | 
         if not gb.converged:
             warnings.append(f"the grey-box fit stopped after {gb.iterations} iterations without converging")
         estimates = {n: e for n, e in gb.estimates.items() if n in PHYSICAL}
-        nuisance = {n: e for n, e in gb.estimates.items() if n in NUISANCE}
+        nuisance = {n: e for n, e in gb.estimates.items() if base_name(n) in NUISANCE}
         for n, e in estimates.items():
             if not e.identifiable:
                 warnings.append(f"{n} is not identifiable from these data (estimate {e.value:.4g} +/- {e.std:.2g} "
@@ -406,12 +431,41 @@ def identify(logs, *, known: RobotParams | None = None, sensors: SensorConfig | 
         t0 = time.perf_counter()
         nval = sum(o.n for o in vobs)
         stride = max(1, nval // 2000)
-        preds = greybox_kstep(gb, vobs, known, horizon=config.horizon, stride=stride)
+        groups: dict = {}
+        for o in vobs:
+            groups.setdefault(o.log, []).append(o)
+        preds, vres = None, None
+        for li, group in groups.items():
+            vnus = None
+            if li >= 100:
+                # Another power cycle: its own gyro bias and accelerometer offset.
+                vnus = refit_nuisance(gb, group)
+                plots.setdefault("validation_nuisance", {})[li - 100] = vnus
+            p = greybox_kstep(gb, group, known, horizon=config.horizon, stride=stride, nuisance=vnus)
+            v = greybox_residuals(gb, group, known, nuisance=vnus)
+            keep, events = disturbance_mask(p, v, gb.sigma, history=30)
+            if events:
+                t_ev = ", ".join(f"{group[sg].t[a]:.2f} s" for sg, a, _ in events[:5])
+                warnings.append(f"{len(events)} unmodelled disturbance(s) (a push or bump) in the validation data "
+                                f"at {t_ev}; predictions across them are left out of the fits")
+                # Their residual windows are left out of the whiteness tests too.
+                bad = {(int(sg), int(a)) for sg, a, _ in events}
+                ok = [(int(sg), int(a)) not in bad for sg, a in v["start"]]
+                v = {"residuals": {c: [r for r, o in zip(rs, ok) if o] for c, rs in v["residuals"].items()},
+                     "u": [x for x, o in zip(v["u"], ok) if o], "r": [x for x, o in zip(v["r"], ok) if o],
+                     "windows": int(sum(ok)), "start": v["start"][np.asarray(ok)]}
+            p = p.excluding(keep)
+            if preds is None:
+                preds, vres = p, v
+            else:
+                preds = GreyBoxPredictions(preds.horizon, preds.t0 + p.t0, preds.pred + p.pred, preds.meas + p.meas,
+                                           (preds.keep or []) + (p.keep or []))
+                vres = {"residuals": {c: vres["residuals"][c] + v["residuals"][c] for c in vres["residuals"]},
+                        "u": vres["u"] + v["u"], "r": vres["r"] + v["r"], "windows": vres["windows"] + v["windows"]}
         for key, (ch, k) in FIT_KEYS.items():
             kk = config.horizon if k == 40 else k
             if kk <= config.horizon:
                 fit[key] = preds.fit(ch, kk)
-        vres = greybox_residuals(gb, vobs, known)
         for ch, parts in vres["residuals"].items():
             white[ch] = whiteness(parts)
         src = vres["r"] if all(np.isfinite(r).any() for r in vres["r"]) else vres["u"]

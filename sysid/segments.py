@@ -210,6 +210,8 @@ def split_segments(df: pd.DataFrame, *, columns=("t", "u", "theta", "omega"), fa
     if "flags" in df.columns:
         fl = pd.to_numeric(df["flags"], errors="coerce").fillna(0).to_numpy().astype(np.int64)
         fallen |= (fl & FALL_FLAGS) != 0
+    if "fall" in df.columns:
+        fallen |= pd.to_numeric(df["fall"], errors="coerce").fillna(0).to_numpy() != 0
     falls = len(_runs(fallen))
     if falls and margin > 0:
         k = max(int(round(margin / stats.dt)), 1)

@@ -34,6 +34,7 @@ __all__ = [
     "empirical_frequency_response",
     "FIT_KEYS",
     "greybox_residuals",
+    "disturbance_mask",
 ]
 
 #: The fit keys of the identification summary: (channel, horizon).
@@ -154,13 +155,19 @@ class GreyBoxPredictions:
     t0: list
     pred: list
     meas: list
+    keep: list | None = None
+
+    def excluding(self, keep: list) -> "GreyBoxPredictions":
+        """The same predictions with a boolean mask per segment of the origins to use."""
+        return GreyBoxPredictions(self.horizon, self.t0, self.pred, self.meas, list(keep))
 
     def fit(self, channel: str, k: int) -> float:
         """NRMSE fit [%] of the ``k``-step predictions of ``channel`` (pooled over segments)."""
         ys, yh = [], []
-        for p, m in zip(self.pred, self.meas):
+        for j, (p, m) in enumerate(zip(self.pred, self.meas)):
             if channel in p and p[channel].shape[1] > k:
-                ys.append(m[channel][:, k]), yh.append(p[channel][:, k])
+                sel = slice(None) if self.keep is None else self.keep[j]
+                ys.append(m[channel][sel, k]), yh.append(p[channel][sel, k])
         if not ys:
             return float("nan")
         return nrmse_fit(np.concatenate(ys), np.concatenate(yh))
@@ -171,7 +178,7 @@ class GreyBoxPredictions:
 
 
 def greybox_kstep(result: GreyBoxResult, obs_list, known: RobotParams, *, horizon: int = 40,
-                  history: int = 30, stride: int = 1) -> GreyBoxPredictions:
+                  history: int = 30, stride: int = 1, nuisance: dict | None = None) -> GreyBoxPredictions:
     """k-step-ahead predictions of the grey-box model on observations.
 
     Parameters
@@ -187,9 +194,13 @@ def greybox_kstep(result: GreyBoxResult, obs_list, known: RobotParams, *, horizo
         Samples up to the origin used to estimate its state.
     stride : int
         Origins every ``stride`` samples.
+    nuisance : dict, optional
+        Sensor nuisance values (gyro bias, accelerometer offset) of these
+        segments' log; default: the estimate's (for its first log).
     """
     params = result.params
-    nus = result.nuisance
+    nus = dict(result.nuisance_for(obs_list[0].log if obs_list else 0))
+    nus.update(nuisance or {})
     P = {n: getattr(params, n) for n in ("l", "Jc", "Ku", "mu0", "mu1", "dead", "coulomb")}
     P.update({"gyro_bias": nus.get("gyro_bias", 0.0), "accel_offset": nus.get("accel_offset", 0.0),
               "imu_height": nus.get("imu_height", result.setup.imu_height or result.setup.imu_height_guess),
@@ -206,6 +217,7 @@ def greybox_kstep(result: GreyBoxResult, obs_list, known: RobotParams, *, horizo
         n = ob.n
         t0 = np.arange(H - 1, n - K, stride)
         if t0.size == 0:
+            preds.append({}), meas.append({}), origins.append(t0)
             continue
         S = t0.size
         L = H + K
@@ -312,7 +324,7 @@ def empirical_frequency_response(u, y, r, dt, *, nperseg: int | None = None):
     return f, G, coh
 
 
-def greybox_residuals(result: GreyBoxResult, obs_list, known: RobotParams) -> dict:
+def greybox_residuals(result: GreyBoxResult, obs_list, known: RobotParams, *, nuisance: dict | None = None) -> dict:
     """Output-error residuals of the grey-box model on (validation) segments.
 
     The segments are tiled into windows of the estimator's length; each
@@ -330,7 +342,8 @@ def greybox_residuals(result: GreyBoxResult, obs_list, known: RobotParams) -> di
     from twsbr.sysid.greybox import make_windows
 
     params = result.params
-    nus = result.nuisance
+    nus = dict(result.nuisance_for(obs_list[0].log if obs_list else 0))
+    nus.update(nuisance or {})
     P = {n: getattr(params, n) for n in ("l", "Jc", "Ku", "mu0", "mu1", "dead", "coulomb")}
     P.update({"gyro_bias": nus.get("gyro_bias", 0.0), "accel_offset": nus.get("accel_offset", 0.0),
               "imu_height": nus.get("imu_height", result.setup.imu_height or result.setup.imu_height_guess),
@@ -363,4 +376,34 @@ def greybox_residuals(result: GreyBoxResult, obs_list, known: RobotParams) -> di
         if o.r is not None:
             r[:m] = o.r[s:s + m]
         us.append(u), rs.append(r)
-    return {"residuals": res, "u": us, "r": rs, "windows": int(win.U.shape[0])}
+    return {"residuals": res, "u": us, "r": rs, "windows": int(win.U.shape[0]), "start": win.start.copy()}
+
+
+def disturbance_mask(preds: GreyBoxPredictions, vres: dict, sigma: dict, *, history: int, factor: float = 10.0):
+    """Origins whose prediction span meets an unmodelled disturbance (a push, a bump).
+
+    A window of :func:`greybox_residuals` whose gyro residual RMS exceeds
+    ``factor`` times the median window's is a disturbance: an external
+    impulse no model of the robot can predict. Predictions whose history or
+    horizon overlaps one are left out of the fits.
+
+    Returns
+    -------
+    keep : list of ndarray of bool
+        Per segment of ``preds``.
+    events : list of (segment, first row, last row)
+    """
+    ch = "gyro" if "gyro" in vres["residuals"] else next(iter(vres["residuals"]))
+    rms = np.array([np.sqrt(np.nanmean(r ** 2)) if np.isfinite(r).any() else 0.0 for r in vres["residuals"][ch]])
+    med = float(np.median(rms[rms > 0])) if np.any(rms > 0) else 0.0
+    bad = rms > factor * med if med > 0 else np.zeros(rms.size, dtype=bool)
+    L = len(vres["residuals"][ch][0]) if vres["residuals"][ch] else 0
+    events = [(int(seg), int(row), int(row + L - 1)) for (seg, row), b in zip(vres["start"], bad) if b]
+    keep = []
+    for j, t0 in enumerate(preds.t0):
+        k = np.ones(t0.size, dtype=bool)
+        for seg, a, b in events:
+            if seg == j:
+                k &= ~((t0 + preds.horizon >= a) & (t0 - history + 1 <= b))
+        keep.append(k)
+    return keep, events
