@@ -24,7 +24,8 @@ from twsbr.firmware.harness import Harness
 from twsbr.firmware.twin import TickIn, TickOut
 
 __all__ = ["control_records", "host_control", "avr_control", "app_records", "host_app", "avr_app",
-           "AvrTiming", "decode_app"]
+           "AvrTiming", "decode_app", "avr_timings", "MARK_CONTROL_STEP", "MARK_SCALED_TABLE", "MARK_TABLE",
+           "MARK_APP_STEP", "edge_vectors"]
 
 _APP_OUT = struct.Struct("<7h3B" + "Bh" * 4)
 
@@ -105,14 +106,32 @@ def _avr_session(elf, data: bytes, *, expect: int, max_cycles: int):
     return reply
 
 
-def avr_control(elf, vectors, *, resets=(), max_cycles: int | None = None) -> tuple[np.ndarray, AvrTiming]:
-    """Outputs and cycle counts of the AVR-compiled control step (runs in simavr)."""
+#: Marker ids (GPIOR0 value >> 1) of the measured sections.
+MARK_CONTROL_STEP, MARK_SCALED_TABLE, MARK_TABLE, MARK_APP_STEP = 2, 3, 9, 4
+
+
+def avr_timings(reply) -> dict:
+    """All marker timings of a driver run: ``{id: AvrTiming}``."""
+    oh = _overhead(reply)
+    return {k: AvrTiming(cycles=np.asarray(v, dtype=np.int64), overhead=oh) for k, v in reply.durations.items()
+            if k != 5}
+
+
+def avr_control(elf, vectors, *, resets=(), max_cycles: int | None = None, timings: dict | None = None
+                ) -> tuple[np.ndarray, AvrTiming]:
+    """Outputs and cycle counts of the AVR-compiled control step (runs in simavr).
+
+    ``timings``: a dict filled with every marker's :class:`AvrTiming` (the
+    table path is :data:`MARK_TABLE`, scaling + table :data:`MARK_SCALED_TABLE`).
+    """
     v = np.asarray(vectors)
     max_cycles = max_cycles or 5000 * (len(v) + 10) + 10_000_000
     reply = _avr_session(elf, b"mmmm" + control_records(v, resets=resets), expect=2 * len(v),
                          max_cycles=max_cycles)
     out = np.frombuffer(reply.mailbox, dtype="<i2").astype(np.int64)
-    cycles = np.asarray(reply.durations.get(2, []), dtype=np.int64)
+    cycles = np.asarray(reply.durations.get(MARK_CONTROL_STEP, []), dtype=np.int64)
+    if timings is not None:
+        timings.update(avr_timings(reply))
     return out, AvrTiming(cycles=cycles, overhead=_overhead(reply))
 
 
@@ -167,3 +186,59 @@ def avr_app(elf, ticks, *, start_streaming: bool = False) -> tuple[list[TickOut]
                          expect=_APP_OUT.size * n, max_cycles=30000 * (n + 10) + 10_000_000)
     cycles = np.asarray(reply.durations.get(4, []), dtype=np.int64)
     return decode_app(reply.mailbox), AvrTiming(cycles=cycles, overhead=_overhead(reply))
+
+
+def edge_vectors(program, n_random: int = 100_000, *, seed: int = 0) -> tuple[np.ndarray, list[int]]:
+    """Test inputs for a fixed-point program: random, saturating, table edges, windup runs.
+
+    Returns
+    -------
+    vectors : ndarray (N, 3) int64
+        (theta, omega, speed) in a sequence (the controller is stateful).
+    resets : list of int
+        Indices before which the controller is reset.
+    """
+    rng = np.random.default_rng(seed)
+    parts = []
+    # uniform over int16: saturation of every stage
+    n3 = n_random // 3 + 1
+    parts.append(rng.integers(-32768, 32768, size=(n3, 3)))
+    # the operating range
+    parts.append(np.column_stack([rng.integers(-3000, 3001, n3), rng.integers(-8000, 8001, n3),
+                                  rng.integers(-1500, 1501, n3)]))
+    # table edges: theta / omega that land on, and next to, every breakpoint
+    lut = program.lut
+    edges = []
+    for bp, m, sh, col in ((lut.e.bp, program.kp_m, program.kp_sh, 0), (lut.d.bp, program.kd_m, program.kd_sh, 1)):
+        if m == 0:
+            continue
+        for b in bp:
+            x0 = int(round(b * 2**sh / m))
+            for dx in range(-3, 4):
+                v = [0, 0, 0]
+                v[col] = int(np.clip(x0 + dx, -32768, 32767))
+                v[1 - col] = int(rng.integers(-2000, 2001))
+                edges.append(v)
+    edges = np.array(edges, dtype=np.int64).reshape(-1, 3)
+    parts.append(np.repeat(edges, 3, axis=0))
+    # grid of both axes' breakpoints at once (corners of every cell)
+    corner = []
+    for be in lut.e.bp[:: max(1, len(lut.e.bp) // 12)]:
+        for bd in lut.d.bp[:: max(1, len(lut.d.bp) // 12)]:
+            th = int(np.clip(round(be * 2**program.kp_sh / program.kp_m), -32768, 32767)) if program.kp_m else 0
+            om = int(np.clip(round(bd * 2**program.kd_sh / program.kd_m), -32768, 32767)) if program.kd_m else 0
+            corner.append([th, om, 0])
+    parts.append(np.array(corner, dtype=np.int64).reshape(-1, 3))
+    # windup: long same-sign runs of tilt and speed (integral and position saturate), then reversals
+    for sign in (1, -1):
+        m = n_random // 6
+        run = np.zeros((m, 3), dtype=np.int64)
+        run[:, 0] = sign * rng.integers(500, 32768, m)
+        run[:, 1] = rng.integers(-500, 501, m)
+        run[:, 2] = sign * rng.integers(200, 32768, m)
+        parts.append(run)
+        parts.append(-run[: n_random // 24])
+    v = np.concatenate(parts).astype(np.int64)
+    bounds = np.cumsum([len(p) for p in parts])[:-1].tolist()
+    resets = sorted(set(bounds + rng.integers(1, len(v), 20).tolist()))
+    return v, resets
