@@ -327,8 +327,6 @@ class Simulator:
         self._A = (A, A[0], A[1], A[2], A[0:2])
         self._P = tuple(np.zeros(B) for _ in range(4))
         self._ta = np.zeros(B)
-        self._fallen = np.zeros(B, dtype=bool)
-        self._finite = np.zeros(B, dtype=bool)
         self._b1 = np.zeros(B)
         self._b2 = np.zeros(B)
         self._rounded = np.zeros(B)
@@ -386,14 +384,18 @@ class Simulator:
             out = out[:, :, self._seed_index]
         return out
 
-    def _refill_noise(self) -> None:
-        """Draw the next block of noise (per robot contiguous) as (tick, channel, B)."""
+    def _draw_noise(self) -> tuple:
+        """The next block of noise of every robot: (main, aux or None), each (tick, channel, B)."""
         cfg = self.sensors
         sa = cfg.accel_noise * ACCEL_LSB_PER_G
         sg = cfg.gyro_noise * GYRO_LSB_PER_DPS
-        self._noise_main = self._noise_block(self._rng_main, (sa, sa, sg))   # acc_y, acc_z, gyro_x
-        if self.full_raw:
-            self._noise_aux = self._noise_block(self._rng_aux, (sa, sg, sg))  # acc_x, gyro_y, gyro_z
+        main = self._noise_block(self._rng_main, (sa, sa, sg))                       # acc_y, acc_z, gyro_x
+        aux = self._noise_block(self._rng_aux, (sa, sg, sg)) if self.full_raw else None  # acc_x, gyro_y, gyro_z
+        return main, aux
+
+    def _refill_noise(self) -> None:
+        """Switch to the next block of noise."""
+        self._noise_main, self._noise_aux = self._draw_noise()
         self._noise_pos = 0
 
     def reset(self) -> None:
@@ -567,11 +569,9 @@ class Simulator:
                 self._td = np.where(k >= self.dist_tick, self.dist, 0.0)
         else:
             self._td = None
-        fallen, b1, b2 = self._fallen, self._b1, self._b2
-        np.abs(th, b1)
-        np.greater(b1, self.fall_angle, fallen)
-        if fallen.any():
-            newly = fallen & self.alive
+        b1, b2 = self._b1, self._b2
+        if np.abs(th, b1).max() > self.fall_angle:
+            newly = (b1 > self.fall_angle) & self.alive
             if newly.any():
                 self.fall_time[newly] = k * self.dt
                 self.alive &= ~newly
