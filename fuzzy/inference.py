@@ -297,7 +297,7 @@ class Evaluator:
             t, lmax = lev.shape[0], self._ie_nbands
             band = np.zeros(c.shape, dtype=np.intp)
             for j in range(1, lmax):
-                band += c >= lev[:, j]
+                band += c > lev[:, j]  # strict: c == top stays in the last band
             np.minimum(band, lmax - 1, out=band)
             flat = band + np.arange(t) * lmax
             u = c - lev[np.arange(t), band]
