@@ -42,10 +42,15 @@ Two interfaces share one engine:
   ``stop``, ``measure``, ``advance``, ``step``) that a simulated serial
   device or a firmware-in-the-loop driver can run tick by tick.
 
-The hot loop is careful numpy: parameters as ``(B,)`` arrays, the state as
-one ``(4, B)`` array, noise generated in blocks per robot, no Python object
-per element. See ``docs/model.md`` ("Simulator numerics") for the measured
-throughput and why numba is not used.
+The hot loop is careful numpy: parameters as ``(B,)`` arrays, every RK4
+stage in one preallocated ``(6, B)`` array whose rows 0:4 are its state and
+rows 2:6 its derivative, scratch views made once, ``out`` everywhere, no
+allocation in the plant, noise drawn in blocks per robot; the measurements
+of :func:`simulate` are written straight into the recorded rows. Every
+element goes through the same floating-point operations as the scalar
+formulas, so results do not depend on the batch. See ``docs/model.md``
+("Simulator numerics") for the accuracy, the measured throughput and why
+numba is not used.
 """
 
 from __future__ import annotations
@@ -325,13 +330,10 @@ class Simulator:
         self._dK = np.zeros((2, B))        # d(vdot, omegadot)/d tau at the start of the tick
         A = np.zeros((3, B))               # acc_y, acc_z, gyro_x before conversion to integers
         self._A = (A, A[0], A[1], A[2], A[0:2])
-        self._P = tuple(np.zeros(B) for _ in range(4))
-        self._ta = np.zeros(B)
-        self._b1 = np.zeros(B)
-        self._b2 = np.zeros(B)
-        self._rounded = np.zeros(B)
-        self._tau_bufs = (np.zeros(B), np.zeros(B))
-        self._alpha_bufs = (np.zeros(B), np.zeros(B))
+        self._P = tuple(np.zeros(B) for _ in range(3))  # fx, fz, tmp
+        self._ta, self._b1, self._b2, self._rounded = (np.zeros(B) for _ in range(4))
+        self._tau_bufs = (np.zeros(B), np.zeros(B))      # this tick's torque and the last one
+        self._alpha_bufs = (np.zeros(B), np.zeros(B))    # encoder counts, this tick and the last one
 
     def _draw_robot_sensors(self) -> None:
         """Per-robot gyro bias, accelerometer offset and start-up calibration, from the seeds."""
@@ -384,18 +386,13 @@ class Simulator:
             out = out[:, :, self._seed_index]
         return out
 
-    def _draw_noise(self) -> tuple:
-        """The next block of noise of every robot: (main, aux or None), each (tick, channel, B)."""
-        cfg = self.sensors
-        sa = cfg.accel_noise * ACCEL_LSB_PER_G
-        sg = cfg.gyro_noise * GYRO_LSB_PER_DPS
-        main = self._noise_block(self._rng_main, (sa, sa, sg))                       # acc_y, acc_z, gyro_x
-        aux = self._noise_block(self._rng_aux, (sa, sg, sg)) if self.full_raw else None  # acc_x, gyro_y, gyro_z
-        return main, aux
-
     def _refill_noise(self) -> None:
-        """Switch to the next block of noise."""
-        self._noise_main, self._noise_aux = self._draw_noise()
+        """Draw the next block of noise of every robot, each (tick, channel, B)."""
+        sa = self.sensors.accel_noise * ACCEL_LSB_PER_G
+        sg = self.sensors.gyro_noise * GYRO_LSB_PER_DPS
+        self._noise_main = self._noise_block(self._rng_main, (sa, sa, sg))  # acc_y, acc_z, gyro_x
+        if self.full_raw:
+            self._noise_aux = self._noise_block(self._rng_aux, (sa, sg, sg))  # acc_x, gyro_y, gyro_z
         self._noise_pos = 0
 
     def reset(self) -> None:
@@ -485,10 +482,7 @@ class Simulator:
         mul(wd, inv, wd)
 
     def _deriv(self, Y: np.ndarray, tau: np.ndarray, td, out: np.ndarray):
-        """Fill ``out`` (4, B) with d/dt of ``Y`` (4, B); return (sin, cos, a12 cos, 1/det).
-
-        The returned arrays are scratch buffers, valid until the next evaluation.
-        """
+        """Fill ``out`` (4, B) with d/dt of ``Y`` (4, B); return (sin, cos, a12 cos, 1/det) (scratch buffers)."""
         self._acc(Y[1], Y[2], Y[3], tau, td, out[2:4])
         out[0:2] = Y[2:4]
         s, c, k, inv = (self._scr[i] for i in (0, 1, 7, 8))
@@ -588,7 +582,7 @@ class Simulator:
         mul(gw, inv, gw)
         vd, wd = D1[0], D1[1]
         # Specific force at the IMU, world frame (fx, fz), then chassis axes.
-        fx, fz, t, t2 = self._P
+        fx, fz, t = self._P
         A, ay, az, gx, a01 = self._A
         w2 = mul(w, w, b1)
         mul(wd, c, fx)                          # fx = vd + h (wd c - w2 s)
