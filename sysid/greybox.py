@@ -394,6 +394,9 @@ class GreyBoxEstimator:
         Levenberg-Marquardt iterations per reweighting pass.
     coarse_windows : int
         Windows used by the coarse first stage (a subset, one RK4 step per tick).
+    coarse_growth : float
+        Growth of the unstable mode over a window of the coarse stage (short
+        windows keep the problem nearly linear in the states from a rough start).
     substeps : int
         RK4 steps per tick.
     rel_tol : float
@@ -412,7 +415,7 @@ class GreyBoxEstimator:
     """
 
     def __init__(self, known: RobotParams, *, setup: SensorSetup | None = None, fixed=(), window=None,
-                 growth: float = 40.0, max_iter: int = 30, coarse_windows: int = 40, substeps: int = 2,
+                 growth: float = 40.0, max_iter: int = 30, coarse_windows: int = 60, coarse_growth: float = 5.0, substeps: int = 2,
                  rel_tol: float = 0.25, whiten=(), inflate=None, block: float = 2.0):
         self.known = known
         self.setup = setup or SensorSetup()
@@ -421,6 +424,7 @@ class GreyBoxEstimator:
         self.growth = growth
         self.max_iter = max_iter
         self.coarse_windows = coarse_windows
+        self.coarse_growth = coarse_growth
         self.substeps = substeps
         self.rel_tol = rel_tol
         self._verbose = False
@@ -443,8 +447,8 @@ class GreyBoxEstimator:
             names.append("filter_weight")
         return [n for n in names if n not in self.fixed]
 
-    def _window_length(self, params: dict, dt: float) -> int:
-        if self.window is not None:
+    def _window_length(self, params: dict, dt: float, growth: float | None = None) -> int:
+        if self.window is not None and growth is None:
             return max(int(round(self.window / dt)), 8)
         try:
             rp = self.known.replace(**{k: max(v, 0.0) for k, v in params.items() if k in PHYSICAL})
@@ -452,7 +456,7 @@ class GreyBoxEstimator:
         except Exception:  # noqa: BLE001 - a bad initial estimate only changes the window length
             lam = 8.0
         lam = min(max(lam, 2.0), 40.0)
-        return int(np.clip(round(math.log(self.growth) / lam / dt), 16, 200))
+        return int(np.clip(round(math.log(growth or self.growth) / lam / dt), 16, 200))
 
     # -- core ---------------------------------------------------------------
     def _predict(self, win, names, theta, z, base, batch_params=None, substeps=None):
@@ -603,12 +607,32 @@ class GreyBoxEstimator:
                 break
         return theta, z, cost, it, converged
 
+    def _reweight(self, win, names, theta, z, base, wts) -> float:
+        """Set each channel's weight to 1 / its residual RMS (times ``inflate``); returns the largest change."""
+        err = self._errors(win, self._predict(win, names, theta, z[:, None, :], base))
+        self._update_rho(win, err)
+        change = 0.0
+        for c, sd in self._rms(win, err).items():
+            w_new = 1.0 / max(sd, 1e-12) / self.inflate.get(c, 1.0)
+            change = max(change, abs(w_new / wts[c] - 1.0))
+            wts[c] = w_new
+        return change
+
+    @staticmethod
+    def _prefix(win: Windows, n: int) -> Windows:
+        """The first ``n`` samples of every window."""
+        cut = lambda a: None if a is None else a[:, :n]  # noqa: E731
+        return Windows(U=win.U[:, :n], Uprev=win.Uprev[:, :n], Y={c: v[:, :n] for c, v in win.Y.items()},
+                       M={c: v[:, :n] for c, v in win.M.items()}, cf_prev=cut(win.cf_prev),
+                       omega_fw=cut(win.omega_fw), start=win.start, dt=win.dt, log=win.log)
+
     @staticmethod
     def _subset(win: Windows, idx) -> Windows:
         pick = lambda a: None if a is None else a[idx]  # noqa: E731
         return Windows(U=win.U[idx], Uprev=win.Uprev[idx], Y={c: v[idx] for c, v in win.Y.items()},
                        M={c: v[idx] for c, v in win.M.items()}, cf_prev=pick(win.cf_prev),
-                       omega_fw=pick(win.omega_fw), start=win.start[idx], dt=win.dt)
+                       omega_fw=pick(win.omega_fw), start=win.start[idx], dt=win.dt,
+                       log=None if win.log is None else win.log[idx])
 
     # -- public -------------------------------------------------------------
     def fit(self, obs_list, initial: InitialEstimate, *, nuisance: dict | None = None) -> GreyBoxResult:
@@ -648,36 +672,54 @@ class GreyBoxEstimator:
         L = self._window_length(base, dt)
         win = make_windows(obs_list, L)
         S = win.U.shape[0]
-        # Initial window states from the reconstructed states.
-        z = np.empty((S, 4))
-        for k, (i, s) in enumerate(win.start):
-            st = initial.states[i]
-            z[k] = (st["x"][s], st["theta"][s], st["v"][s], st["omega"][s])
+
+        def initial_states(w):
+            z0 = np.empty((w.U.shape[0], 4))
+            for k, (i, s) in enumerate(w.start):
+                st = initial.states[i]
+                z0[k] = (st["x"][s], st["theta"][s], st["v"][s], st["omega"][s])
+            return z0
+
         theta = np.array([base[n] for n in names], dtype=float)
         # Channel weights from nominal sensor noise, then from the residuals.
         wts = {"gyro": 1.0 / 2e-3, "accel": 1.0 / 5e-3, "cf": 1.0 / 2e-4, "enc": 1.0 / 3e-3}
         wts = {c: wts[c] for c in channels}
-        # Coarse stage: a subset of the windows, one RK4 step per tick.
         iters = 0
+        # Coarse stage: short windows (nearly linear in the state even with a rough
+        # start), a subset of them, one RK4 step per tick, fixed then re-estimated weights.
         self._sub = 1
-        step = max(1, S // self.coarse_windows)
-        idx = np.arange(0, S, step)
-        if step > 1:
-            sub = self._subset(win, idx)
-            zs = z[idx]
-            theta, zs, _, _, _ = self._lm(sub, names, theta, zs, base, wts, max_iter=3, fit_params=False)
-            theta, zs, _, it, _ = self._lm(sub, names, theta, zs, base, wts, max_iter=self.max_iter, adapt=True)
+        Lc = max(min(L, self._window_length(base, dt, growth=self.coarse_growth)), 8)
+        cwin = make_windows(obs_list, Lc)
+        step = max(1, cwin.U.shape[0] // self.coarse_windows)
+        cwin = self._subset(cwin, np.arange(0, cwin.U.shape[0], step))
+        zc = initial_states(cwin)
+        theta, zc, _, _, _ = self._lm(cwin, names, theta, zc, base, wts, max_iter=10, fit_params=False)
+        for npass in range(3):
+            if npass:
+                self._reweight(cwin, names, theta, zc, base, wts)
+            theta, zc, _, it, _ = self._lm(cwin, names, theta, zc, base, wts, max_iter=self.max_iter)
             iters += it
-        else:
-            theta, z, _, _, _ = self._lm(win, names, theta, z, base, wts, max_iter=3, fit_params=False)
-            theta, z, _, it, _ = self._lm(win, names, theta, z, base, wts, max_iter=self.max_iter, adapt=True)
-            iters += it
-        # Fine stage: every window, ``substeps`` RK4 steps per tick.
+        # Fine stage: every window at full length (from the coarse estimate's unstable
+        # pole), ``substeps`` RK4 steps per tick. Each window's state is first fitted on
+        # its short prefix, where the problem is nearly linear.
         self._sub = self.substeps
-        theta, z, _, _, _ = self._lm(win, names, theta, z, base, wts, max_iter=2, fit_params=False)
-        theta, z, cost, it, converged = self._lm(win, names, theta, z, base, wts, max_iter=self.max_iter,
-                                                 adapt=True, lam=1e-4)
-        iters += it
+        base_c = dict(base)
+        base_c.update(dict(zip(names, theta.tolist())))
+        L = self._window_length(base_c, dt)
+        win = make_windows(obs_list, L)
+        S = win.U.shape[0]
+        z = initial_states(win)
+        prefix = self._prefix(win, Lc)
+        theta, z, _, _, _ = self._lm(prefix, names, theta, z, base, wts, max_iter=10, fit_params=False)
+        theta, z, _, _, _ = self._lm(win, names, theta, z, base, wts, max_iter=10, fit_params=False)
+        converged = False
+        for npass in range(4):
+            change = self._reweight(win, names, theta, z, base, wts)
+            if npass and change < 0.05:
+                break
+            theta, z, cost, it, converged = self._lm(win, names, theta, z, base, wts, max_iter=self.max_iter,
+                                                     lam=1e-4)
+            iters += it
         Jp, Jz, r = self._jacobian(win, names, theta, z, base, wts)
         # Robust covariance clustered over blocks of consecutive windows (~block seconds).
         per = max(int(round(self.block / (L * dt))), 1)
