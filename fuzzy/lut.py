@@ -30,7 +30,7 @@ from twsbr.errors import ParameterError
 from twsbr.fuzzy.description import ControllerDescription
 from twsbr.fuzzy.lut_grid import GRIDS, aligned_breakpoints, anchors, axis_scale, optimize_breakpoints, \
     uniform_breakpoints
-from twsbr.fuzzy.lut_table import TABLE_MAX, Axis, Lut, bilinear, interp_weights, lookup
+from twsbr.fuzzy.lut_table import TABLE_MAX, Axis, Lut, interp_weights, interpolate_grid, lookup
 
 __all__ = ["LutReport", "compile_lut", "lut_bytes", "is_exact_bilinear", "table_errors", "lp_solver"]
 
@@ -159,8 +159,9 @@ def minimax_values(f, be: np.ndarray, bd: np.ndarray, *, check: tuple[np.ndarray
         Exact function of universe coordinates ``(xe, xd)`` [counts].
     be, bd : ndarray
         Breakpoints in universe units.
-    check : (xe, xd, F)
-        Dense grid (flattened) and its exact values, for constraint generation.
+    check : (ge, gd, G)
+        Dense tensor grid and its exact values ``G[i, j] = f(ge[i], gd[j])``, for
+        constraint generation.
     bound : float
         Bound on the magnitude of the values [counts].
     per_cell : int
@@ -180,7 +181,7 @@ def minimax_values(f, be: np.ndarray, bd: np.ndarray, *, check: tuple[np.ndarray
     SE, SD = np.meshgrid(se, sd, indexing="ij")
     xe, xd = SE.ravel(), SD.ravel()
     fx = f(xe, xd)
-    ce, cd, cf = check
+    ge, gd, G = check
     nv = len(be) * len(bd)
     vals = None
     for rnd in range(rounds + 1):
@@ -198,14 +199,15 @@ def minimax_values(f, be: np.ndarray, bd: np.ndarray, *, check: tuple[np.ndarray
         vals = np.asarray(v.value)
         if rnd == rounds:
             break
-        err = np.abs(bilinear(be, bd, vals, ce, cd) - cf)
-        worst = np.argsort(-err)[:4000]
+        err = np.abs(interpolate_grid(be, bd, vals, ge, gd) - G).ravel()
+        worst = np.argpartition(-err, 4000)[:4000] if err.size > 4000 else np.arange(err.size)
         worst = worst[err[worst] > float(t.value) * (1 + 1e-6)]
         if worst.size == 0:
             break
-        xe = np.concatenate([xe, ce[worst]])
-        xd = np.concatenate([xd, cd[worst]])
-        fx = np.concatenate([fx, cf[worst]])
+        iw, jw = np.unravel_index(worst, G.shape)
+        xe = np.concatenate([xe, ge[iw]])
+        xd = np.concatenate([xd, gd[jw]])
+        fx = np.concatenate([fx, G[iw, jw]])
     return vals
 
 
@@ -277,14 +279,16 @@ def compile_lut(desc: ControllerDescription, *, max_error: float = 0.01, budget:
     # 0.29 inside uniform cells, one uniform through the ends (it contains the
     # MF vertices of uniform partitions, where the worst kinks sit).
     grids = []
-    for phase_grid in ((_check_grid(ve.lo, ve.hi, check_points, 0.29),
-                        _check_grid(vd.lo, vd.hi, check_points, 0.29)),
-                       (np.linspace(ve.lo, ve.hi, check_points + 201), np.linspace(vd.lo, vd.hi, check_points + 201))):
-        GE, GD = np.meshgrid(*phase_grid, indexing="ij")
-        grids.append((GE.ravel(), GD.ravel()))
-    ce = np.concatenate([g[0] for g in grids])
-    cd = np.concatenate([g[1] for g in grids])
-    cf = f(ce, cd)
+    for ge_, gd_ in ((_check_grid(ve.lo, ve.hi, check_points, 0.29), _check_grid(vd.lo, vd.hi, check_points, 0.29)),
+                     (np.linspace(ve.lo, ve.hi, check_points + 201), np.linspace(vd.lo, vd.hi, check_points + 201))):
+        GE, GD = np.meshgrid(ge_, gd_, indexing="ij")
+        grids.append((ge_, gd_, f(GE, GD)))
+
+    def table_max_error(lut_: Lut) -> float:
+        vals = lut_.table_flat * lut_.value_lsb
+        be_, bd_ = lut_.e.universe_points(), lut_.d.universe_points()
+        return max(float(np.max(np.abs(interpolate_grid(be_, bd_, vals, g1, g2) - F))) for g1, g2, F in grids)
+
     gen: list = []  # constraint-generation grid, built on first use
     solver_name = solver or "none"
     tried: list[tuple[int, int, float]] = []
@@ -295,7 +299,10 @@ def compile_lut(desc: ControllerDescription, *, max_error: float = 0.01, budget:
                    table=table.astype(np.int64), value_shift=k, grid=kind)
 
     def finish(lut: Lut, is_exact: bool) -> tuple[Lut, LutReport]:
-        errs = table_errors(lut, f, ce, cd, cf)
+        pts = [np.meshgrid(g1, g2, indexing="ij") for g1, g2, _ in grids]
+        ce = np.concatenate([p[0].ravel() for p in pts])
+        cd = np.concatenate([p[1].ravel() for p in pts])
+        errs = table_errors(lut, f, ce, cd, np.concatenate([F.ravel() for _, _, F in grids]))
         rep = LutReport(grid=lut.grid, shape=(lut.e.n, lut.d.n), bytes=lut.nbytes, budget=int(budget),
                         target=float(max_error), met=bool(errs["max"] <= max_error * fs and lut.nbytes <= budget),
                         exact=is_exact, full_scale=fs, value_lsb=lsb, max_error=errs["max"] / fs,
@@ -324,13 +331,13 @@ def compile_lut(desc: ControllerDescription, *, max_error: float = 0.01, budget:
     pe = _check_grid(ve.lo, ve.hi, sample_pts)
     pd_ = _check_grid(vd.lo, vd.hi, sample_pts)
     PE, PD = np.meshgrid(pe, pd_, indexing="ij")
-    pf = f(PE.ravel(), PD.ravel()).reshape(PE.shape)
+    pf = f(PE, PD)
 
     def interp_profiles(be_q, bd_q):
         be, bd = be_q / se, bd_q / sd
         BE, BD = np.meshgrid(be, bd, indexing="ij")
         vals = f(BE.ravel(), BD.ravel())
-        E = np.abs(bilinear(be, bd, vals, PE.ravel(), PD.ravel()).reshape(PE.shape) - pf)
+        E = np.abs(interpolate_grid(be, bd, vals, pe, pd_) - pf)
         ie = np.clip(np.searchsorted(be, pe, side="right") - 1, 0, len(be) - 2)
         jd = np.clip(np.searchsorted(bd, pd_, side="right") - 1, 0, len(bd) - 2)
         Ee = np.zeros(len(be) - 1)
@@ -351,15 +358,15 @@ def compile_lut(desc: ControllerDescription, *, max_error: float = 0.01, budget:
         nonlocal solver_name
         if not gen:
             solver_name = solver or lp_solver()
-            g1 = np.union1d(_check_grid(ve.lo, ve.hi, 600), np.linspace(ve.lo, ve.hi, 601))
-            g2 = np.union1d(_check_grid(vd.lo, vd.hi, 600), np.linspace(vd.lo, vd.hi, 601))
+            ng = max(60, min(600, 3 * check_points // 5))
+            g1 = np.union1d(_check_grid(ve.lo, ve.hi, ng), np.linspace(ve.lo, ve.hi, ng + 1))
+            g2 = np.union1d(_check_grid(vd.lo, vd.hi, ng), np.linspace(vd.lo, vd.hi, ng + 1))
             G1, G2 = np.meshgrid(g1, g2, indexing="ij")
-            gen.extend([G1.ravel(), G2.ravel()])
-            gen.append(f(gen[0], gen[1]))
+            gen.extend([g1, g2, f(G1, G2)])
         be_q, bd_q = breakpoints(n)
         vals = minimax_values(f, be_q / se, bd_q / sd, check=tuple(gen), bound=bound, solver=solver_name)
         lut = make(be_q, bd_q, vals, grid)
-        err = table_errors(lut, f, ce, cd, cf)["max"] / fs
+        err = table_max_error(lut) / fs
         tried.append((lut.e.n, lut.d.n, err))
         return lut, err
 

@@ -19,7 +19,7 @@ import numpy as np
 from twsbr.errors import FileFormatError, ParameterError
 
 __all__ = ["FRAC_BITS", "FRAC_ONE", "TABLE_MAX", "AXIS_MAX", "Axis", "Lut", "reciprocals", "lookup",
-           "segment_fraction", "bilinear", "interp_weights"]
+           "segment_fraction", "bilinear", "interp_weights", "grid_weights", "interpolate_grid"]
 
 #: Bits of the interpolation fractions (a fraction runs 0..256).
 FRAC_BITS = 8
@@ -270,3 +270,18 @@ def bilinear(be: np.ndarray, bd: np.ndarray, values: np.ndarray, xe: np.ndarray,
     top = v[k] + (v[k + 1] - v[k]) * td
     bot = v[k + nd] + (v[k + nd + 1] - v[k + nd]) * td
     return top + (bot - top) * te
+
+
+def grid_weights(bp: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """Dense 1-D interpolation matrix ``W`` (len(x), len(bp)): ``W @ values`` interpolates linearly."""
+    i, t = interp_weights(np.asarray(bp, float), np.asarray(x, float))
+    W = np.zeros((len(x), len(bp)))
+    rows = np.arange(len(x))
+    W[rows, i] = 1.0 - t
+    W[rows, i + 1] += t
+    return W
+
+
+def interpolate_grid(be: np.ndarray, bd: np.ndarray, values: np.ndarray, ge: np.ndarray, gd: np.ndarray) -> np.ndarray:
+    """Bilinear interpolation of ``values`` (n_e, n_d) on the tensor grid ``ge x gd``: shape (len(ge), len(gd))."""
+    return grid_weights(be, ge) @ np.asarray(values, float).reshape(len(be), len(bd)) @ grid_weights(bd, gd).T

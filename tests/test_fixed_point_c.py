@@ -140,7 +140,7 @@ def _run_c(tmp_path, program, vec) -> np.ndarray:
 ])
 def test_c_transcription_matches_python_bit_for_bit(tmp_path, name, changes):
     desc = preset(name).replace(**changes)
-    lut, _ = compile_lut(desc, size=9) if desc.fis.kind == "mamdani" else compile_lut(desc)
+    lut, _ = compile_lut(desc, size=9, check_points=100) if desc.fis.kind == "mamdani" else compile_lut(desc, check_points=100)
     program = FixedPointProgram.from_description(desc, lut)
     vec = reference_vectors(program, ticks=3000, batch=3, seed=7)
     u_c = _run_c(tmp_path, program, vec)
