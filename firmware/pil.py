@@ -88,7 +88,8 @@ class PilResult:
     tick_cycles, ctrl_cycles : ndarray (N,)
         Exact cycles of the whole tick and of ``twsbr_control_step`` (0 when not called).
     inputs : list
-        What the firmware was fed at each tick (acc, gyro, enc).
+        What the firmware was fed at each of its ticks from boot (acc, gyro, enc, fault; ``k`` is the
+        simulation tick, negative during the calibration).
     telemetry : list of Telemetry
         Frames decoded from the simulated UART (all ticks, calibration included).
     events : list of Event
@@ -143,6 +144,18 @@ def _held_reading(sim: Simulator, theta0: float, rng, sensors: SensorConfig, par
     return [int(v) for v in acc[0]], [int(v) for v in gyro[0]]
 
 
+def _pick_up(sim: Simulator) -> None:
+    """Put the robot upright and still at its place (and count it as standing again after a fall).
+
+    The simulator has no public way to revive a fallen element, so this sets
+    its state and fall flags directly (``Y``, ``alive``, ``_all_alive``).
+    """
+    sim.Y[:, 0] = [sim.Y[0, 0], 0.0, 0.0, 0.0]
+    sim.alive[:] = True
+    if hasattr(sim, "_all_alive"):
+        sim._all_alive = True
+
+
 def run_pil(elf, cfg, *, params: RobotParams | None = None, scenario: Scenario | None = None,
             sensors: SensorConfig | None = None, duration: float = 10.0, faults=(), hold=(),
             start: bool = True, serial_port: int | None = None, freeze_on_fall: bool = True,
@@ -187,7 +200,7 @@ def run_pil(elf, cfg, *, params: RobotParams | None = None, scenario: Scenario |
     period = F_CPU // cfg.rate
     calib = int(cfg.calib_samples)
     n_run = int(round(duration * cfg.rate))
-    deframer = Deframer()
+    deframer = Deframer(synced=True)  # the simulated UART starts clean: keep the boot HELLO
     frames = []
     uart = bytearray()
 
@@ -199,6 +212,7 @@ def run_pil(elf, cfg, *, params: RobotParams | None = None, scenario: Scenario |
         theta0 = float(sim.state[0][1])
         acc, gyro = _held_reading(sim, theta0, rng, sensors, params)
         h.set_imu(acc, gyro)
+        inputs.append({"k": -calib, "acc": acc, "gyro": gyro, "enc": 0, "fault": FAULT_NONE})
         boot = h.run(40 * period)  # setup() (100 ms MPU reset wait) and the first tick
         if boot.reason != "tick":
             raise ToolchainError(f"the sketch did not reach its first tick ({boot.reason} at cycle {boot.cycle})")
@@ -236,12 +250,14 @@ def run_pil(elf, cfg, *, params: RobotParams | None = None, scenario: Scenario |
                 out_ctrl.append(reply.ctrl_cycles)
                 sim.advance(float(reply.pwm_l))
                 t_next = (k + 1) / cfg.rate
-                for a, b in hold:
-                    if a <= t_next < b:
-                        sim.Y[:, 0] = [sim.Y[0, 0], 0.0, 0.0, 0.0]
+                held = any(a <= t_next < b for a, b in hold)
+                if held:  # a hand holds the chassis upright and still: no acceleration either
+                    _pick_up(sim)
                 meas = sim.measure()
                 acc = [int(v) for v in meas.accel_raw[0]]
                 gyro = [int(v) for v in meas.gyro_raw[0]]
+                if held:
+                    acc, gyro = _held_reading(sim, 0.0, rng, sensors, params)
                 enc = int(meas.enc[0]) - enc0
             elif k == -1:
                 # the next tick is the first control tick: the robot is let go, t = 0
@@ -268,6 +284,10 @@ def run_pil(elf, cfg, *, params: RobotParams | None = None, scenario: Scenario |
             replies = replies[-2:]
             tick += 1
             k += 1
+        # the last reply's bytes, and one more tick so that the last frames leave the UART
+        for rest in (replies[-1].uart, h.run(3 * period).uart):
+            uart += rest
+            frames.extend(deframer.feed(rest))
         regs = h.registers()
     telemetry = [f for f in frames if isinstance(f, Telemetry)]
     events = [f for f in frames if isinstance(f, Event)]
