@@ -160,7 +160,7 @@ class Harness:
             raise ToolchainError(f"harness: unexpected reply {line!r}")
         p = line.split()
         regs = bytes.fromhex(p[1])
-        keys = ("transactions", "bytes_read", "bytes_written", "nacks", "resets", "cycle")
+        keys = ("transactions", "bytes_read", "bytes_written", "nacks", "resets", "cycle", "wdtcsr")
         out = {k: int(v) for k, v in zip(keys, p[2:])}
         out["regs"] = regs
         return out

@@ -36,7 +36,8 @@
  *   T cycle reason pwm_l pwm_r stby tick_start tick_cycles ctrl_cycles resets uart_hex
  *   D id n d1 d2 ...          durations (cycles) of marker pair id since last R
  *   O hex                     bytes the firmware wrote to GPIOR2 since last R
- *   M hex128 stats...         register file (reply to Q)
+ *   M hex128 transactions bytes_read bytes_written nacks resets cycle wdtcsr
+ *                             register file and statistics (reply to Q)
  *
  * Usage: twsbr_sim [--pins k=v,...] [--freq HZ] [--mcu NAME] firmware.elf
  *
@@ -591,8 +592,8 @@ int main(int argc, char **argv)
 		case 'Q':
 			printf("M ");
 			for (int i = 0; i < 128; i++) printf("%02x", mpu.regs[i]);
-			printf(" %lu %lu %lu %lu %lu %llu\n", mpu.transactions, mpu.bytes_read, mpu.bytes_written,
-				mpu.nacks, mpu.resets, (unsigned long long)avr->cycle);
+			printf(" %lu %lu %lu %lu %lu %llu %u\n", mpu.transactions, mpu.bytes_read, mpu.bytes_written,
+				mpu.nacks, mpu.resets, (unsigned long long)avr->cycle, avr->data[0x60] /* WDTCSR */);
 			fflush(stdout);
 			return 0;
 		case '\n':
