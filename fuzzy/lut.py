@@ -267,6 +267,9 @@ def compile_lut(desc: ControllerDescription, *, max_error: float = 0.01, budget:
     ve, vd = desc.fis.inputs
     se, sd = axis_scale(ve), axis_scale(vd)
     ae, ad = anchors(ve, se), anchors(vd, sd)
+    if grid != "uniform" and lut_bytes(len(ae), len(ad)) > budget and not is_exact_bilinear(desc):
+        raise ParameterError(f"budget of {budget} bytes cannot hold the {len(ae)}x{len(ad)} aligned breakpoints "
+                             f"(needs {lut_bytes(len(ae), len(ad))}); use --grid uniform or a larger budget")
     k = _value_shift(desc)
     lsb = 2.0 ** -k
     bound = TABLE_MAX * lsb
