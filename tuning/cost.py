@@ -5,7 +5,7 @@ applied PWM ``u_k``, wheel-centre position ``x_k``)::
 
     J = w_itae * sum(t_k |theta_k|) dt  +  w_ise * sum(theta_k^2) dt
       + w_effort * sum((u_k / 255)^2) dt  +  w_chatter * sum(|u_k - u_{k-1}| / 255)
-      + w_x * sum(x_k^2) dt
+      + w_x * sum(x_k^2) dt  +  w_band * T_band * (fraction of ticks t_k >= t_band with |theta_k| > band)
 
 All terms are divided by the horizon ``T dt`` (time averages; the chattering
 term is the command's total variation per second) so that weights mean the
@@ -15,6 +15,11 @@ same for any horizon. Hard constraints are penalties far above any feasible cost
   of the horizon)``, so that falling later is still better than falling early;
 - **saturation**: fraction of ticks with ``|u| >= 255`` above ``max_saturation``:
   ``SAT_PENALTY * excess``.
+
+The band term is the settling target (within +/-0.01 rad after 1 s, and
+staying there) as a cost: a controller that keeps a small limit cycle around
+upright (the dead zone and the Coulomb friction make one) pays for the time
+it spends outside the band.
 
 The per-plant cost is the mean over the scenarios (and noise seeds); the
 ensemble cost is the worst case or a high quantile over the plants
@@ -53,6 +58,12 @@ class CostSpec:
         Weight of the total variation of the normalised command per second [s].
     w_x : float
         Weight of the squared wheel-centre position [1/m^2] (keeps the robot in place).
+    w_band : float
+        Weight of the time spent outside the settling band after ``t_band``.
+    band : float
+        Settling band [rad].
+    t_band : float
+        Time from which the band is enforced [s] (the settling-time target).
     fall_angle : float
         Tilt beyond which a run counts as a fall [rad].
     max_saturation : float
@@ -66,6 +77,9 @@ class CostSpec:
     w_effort: float = 0.2
     w_chatter: float = 0.002
     w_x: float = 1.0
+    w_band: float = 0.5
+    band: float = 0.01
+    t_band: float = 1.0
     fall_angle: float = 0.6
     max_saturation: float = 0.05
     quantile: float = 1.0
@@ -76,6 +90,8 @@ class CostSpec:
             if not np.isfinite(v) or v < 0:
                 raise ParameterError(f"cost {f.name} must be finite and >= 0, got {v}")
             object.__setattr__(self, f.name, v)
+        if not 0 < self.band < 0.5:
+            raise ParameterError("band must be in (0, 0.5) rad")
         if not 0 < self.fall_angle < 1.5:
             raise ParameterError("fall_angle must be in (0, 1.5) rad")
         if not 0.5 <= self.quantile <= 1.0:
@@ -120,6 +136,8 @@ class RunCostAccumulator:
         self.chatter = np.zeros(batch)
         self.xsq = np.zeros(batch)
         self.sat = np.zeros(batch)
+        self.out_band = np.zeros(batch)
+        self.k_band = int(np.ceil(spec.t_band / self.dt - 1e-9))
         self.fall_tick = np.full(batch, -1, dtype=np.int64)
         self.u_prev = None
 
@@ -136,6 +154,8 @@ class RunCostAccumulator:
         self.u_prev = un
         self.xsq += x * x
         self.sat += np.abs(u) >= 255.0
+        if self.k >= self.k_band:
+            self.out_band += ~(a <= self.spec.band)
         newly = (self.fall_tick < 0) & ~(a <= self.spec.fall_angle)  # NaN counts as a fall
         self.fall_tick[newly] = self.k
         self.k += 1
@@ -147,7 +167,8 @@ class RunCostAccumulator:
         T = max(self.k, 1)
         j = (s.w_itae * self.itae * self.dt / horizon + s.w_ise * self.ise / T
              + s.w_effort * self.effort / T + s.w_chatter * self.chatter / horizon
-             + s.w_x * self.xsq / T)
+             + s.w_x * self.xsq / T
+             + s.w_band * self.out_band / max(T - self.k_band, 1))
         j = np.where(np.isfinite(j), j, 0.0)
         fell = self.fall_tick >= 0
         remaining = np.where(fell, 1.0 - self.fall_tick / T, 0.0)

@@ -94,6 +94,21 @@ class TuningModel:
         cov = np.diag((rel_std * np.abs(values)) ** 2)
         return cls(params=params, names=tuple(names), cov=cov, sensors=sensors or SensorConfig())
 
+    @classmethod
+    def from_identification(cls, result, *, source: str = "identify") -> "TuningModel":
+        """From a :class:`twsbr.sysid.pipeline.IdentificationResult` (its params, estimates and sensors).
+
+        Parameters not estimated (fixed or known) get no uncertainty.
+        """
+        names, var = [], []
+        for name in UNCERTAIN_PARAMS:
+            est = result.estimates.get(name)
+            if est is not None and est.std is not None and np.isfinite(est.std):
+                names.append(name)
+                var.append(float(est.std) ** 2)
+        return cls(params=result.params, names=tuple(names), cov=np.diag(var), sensors=result.sensors,
+                   source=source)
+
     def to_dict(self) -> dict:
         """The model-file payload (the subset of the identification file the tuner reads)."""
         std = self.std

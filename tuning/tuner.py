@@ -13,7 +13,9 @@ The search, for a budget of ``T`` seconds (see :class:`SearchPlan`):
 2. **the FLC** (``FlcSpace``: gains, membership functions, optionally rule
    consequents), the same three stages. Its first population holds the start
    controller, the FLC that acts like the best PD near upright
-   (:meth:`FlcSpace.from_pd`), and points around the latter;
+   (:meth:`FlcSpace.from_pd`), the same with the identified dead zone
+   compensated by a steep surface near zero (:meth:`FlcSpace.from_pd_deadzone`),
+   and points around the first;
 3. **verification**: the best FLC candidates (at most ``finalists``) are
    re-scored in the firmware's fixed-point arithmetic; the best one's table
    is compiled as ``twsbr lut`` compiles it and the closed loop is re-run
@@ -63,7 +65,7 @@ from twsbr.tuning.problem import MODELS, TuningProblem
 from twsbr.tuning.scenarios import Scenario, parse_scenarios
 from twsbr.tuning.space import TUNE_GROUPS, FlcSpace, PdSpace
 
-__all__ = ["COST_MODEL", "SearchPlan", "StageResult", "TuneResult", "FlcTuner", "parse_budget", "resolve_start"]
+__all__ = ["COMPILE_SECONDS", "COST_MODEL", "SearchPlan", "StageResult", "TuneResult", "FlcTuner", "parse_budget", "resolve_start"]
 
 #: Cost model of one generation, ``steps * (a + b * runs) + candidates * c`` seconds, per
 #: model: (a [s/tick], b [s/(run tick)], c [s/candidate]). Measured on the reference
@@ -73,8 +75,11 @@ COST_MODEL = {
     "nonlinear": (3.2e-4, 2.2e-6, 3e-3),
 }
 
+#: Estimated seconds of the final table compile (``twsbr lut``'s compiler; exact Sugeno tables).
+COMPILE_SECONDS = 4.0
+
 #: Share of the search budget of each stage (PD, FLC) and phase (linear, nonlinear, polish).
-_STAGE_SHARE = {"pd": 0.3, "flc": 0.7}
+_STAGE_SHARE = {"pd": 0.45, "flc": 0.55}
 _PHASE_SHARE = {"linear": 0.4, "nonlinear": 0.45, "polish": 0.15}
 
 
@@ -125,7 +130,7 @@ class SearchPlan:
     flc_linear, flc_nonlinear, flc_polish : int
         The same for the FLC.
     finalists : int
-        FLC candidates re-scored with the final controller.
+        FLC candidates re-run over the verification horizon before the table compile.
     """
 
     popsize: int = 16
@@ -135,7 +140,7 @@ class SearchPlan:
     flc_linear: int = 10
     flc_nonlinear: int = 8
     flc_polish: int = 3
-    finalists: int = 4
+    finalists: int = 6
 
     def __post_init__(self):
         for f in fields(self):
@@ -181,9 +186,9 @@ class SearchPlan:
             steps = steps_linear if model == "linear" else steps_nonlinear
             return steps * (a + b * P * runs) + P * c
 
-        # Verification (finalists, 5 s) is charged up front.
-        out = {"popsize": pop, "finalists": 4}
-        budget = max(seconds - gen_time("nonlinear", 4), 0.0)
+        # Verification (finalists on 5 s and 30 s runs, one table compile) is charged up front.
+        out = {"popsize": pop, "finalists": 6}
+        budget = max(seconds - 7 * gen_time("nonlinear", 6) - COMPILE_SECONDS, 0.0)
         for stage, n in (("pd", n_pd), ("flc", n_flc)):
             share = budget * _STAGE_SHARE[stage]
             lin_share = _PHASE_SHARE["linear"] if "linear" in against else 0.0
@@ -212,7 +217,7 @@ class SearchPlan:
             steps = steps_linear if model == "linear" else steps_nonlinear
             return steps * (a + b * P * runs) + P * c
 
-        total = gen_time("nonlinear", self.finalists)
+        total = 7 * gen_time("nonlinear", self.finalists) + COMPILE_SECONDS
         for stage, n in (("pd", n_pd), ("flc", n_flc)):
             lin, nl, pol = (getattr(self, f"{stage}_{k}") for k in ("linear", "nonlinear", "polish"))
             if "linear" in against:
@@ -380,6 +385,8 @@ class FlcTuner:
         Cost weights and constraints (its quantile is taken from ``robust``).
     horizon : float
         Simulated seconds per run of the nonlinear search (the linear search uses 60 % of it).
+    verify_horizon : float
+        Simulated seconds of the finalists' re-runs (the paper's 30 s).
     compiler : callable, optional
         ``compiler(description) -> (FixedPointProgram, report dict)``: how the
         final table is built. Default :func:`twsbr.tuning.final.compile_program`
@@ -391,7 +398,7 @@ class FlcTuner:
     def __init__(self, *, start="pd7x7", tune=("gains", "mfs"), against=MODELS, robust=None, scenarios=None,
                  budget="60s", plan: SearchPlan | None = None, seed: int = 1, workers: int | None = None,
                  executor=None, optimizer: str = "de", cost: CostSpec | None = None, horizon: float = 5.0,
-                 compiler=None, progress=None):
+                 verify_horizon: float = 30.0, compiler=None, progress=None):
         self.start = start
         self.tune = tune
         self.against = against
@@ -406,6 +413,7 @@ class FlcTuner:
         self.cost = cost
         self.horizon = horizon
         self.compiler = compiler
+        self.verify_horizon = verify_horizon
         self.progress = progress
 
     # -- option handling --------------------------------------------------------
@@ -426,11 +434,52 @@ class FlcTuner:
             raise ParameterError(f"--seed must be an integer, got {self.seed!r}")
         if not (math.isfinite(self.horizon) and 0.5 <= self.horizon <= 60):
             raise ParameterError(f"search horizon must be in [0.5, 60] s, got {self.horizon}")
+        if not (math.isfinite(self.verify_horizon) and 1.0 <= self.verify_horizon <= 120):
+            raise ParameterError(f"verification horizon must be in [1, 120] s, got {self.verify_horizon}")
         cost = self.cost or CostSpec()
         cost = CostSpec.from_dict({**cost.to_dict(), "quantile": robust.quantile})
         return tune, against, robust, scen, cost
 
     # -- the search ---------------------------------------------------------------
+    def fit_pd(self, model) -> StageResult:
+        """Only the best-PD search, with the whole search budget (the PD baseline at equal budget).
+
+        The same optimizer, cost, ensemble, scenarios and phases as the PD stage
+        of :meth:`fit`, with the generations that the FLC stage would have had
+        added to it.
+        """
+        model = _as_model(model)
+        tune, against, robust, scen, cost = self._options()
+        start = resolve_start(self.start)
+        ens = build_ensemble(model, robust, seed=int(self.seed))
+        pd_space = PdSpace()
+        flc_n = FlcSpace(start, tune=tune).n
+        rate = start.rate
+        steps_nl = int(round(self.horizon * rate))
+        lin_horizon = round(0.6 * self.horizon, 6)
+        runs = len(ens) * len(scen)
+        kw = dict(runs=runs, steps_linear=int(round(lin_horizon * rate)), steps_nonlinear=steps_nl,
+                  n_pd=pd_space.n, n_flc=flc_n, against=against)
+        plan = self.plan or SearchPlan.from_budget(parse_budget(self.budget), **kw)
+        # All generations of both stages to the PD (the polish keeps its iterations per dimension).
+        plan = SearchPlan(popsize=plan.popsize, pd_linear=plan.pd_linear + plan.flc_linear,
+                          pd_nonlinear=plan.pd_nonlinear + plan.flc_nonlinear,
+                          pd_polish=plan.pd_polish + plan.flc_polish * max(1, flc_n // pd_space.n),
+                          flc_linear=0, flc_nonlinear=0, flc_polish=0, finalists=1)
+        common = dict(plants=ens.params, scenarios=scen, cost=cost, sensors=model.sensors, seed=int(self.seed),
+                      rate=rate)
+        executor, own_pool = self.executor, None
+        if executor is None and self.workers and int(self.workers) > 1:
+            executor = own_pool = process_pool(int(self.workers))
+        try:
+            stage, _ = self._stage("pd", pd_space, [pd_space.x0()], None, plan, against, common, lin_horizon,
+                                   model.linear(rate), lambda p: (lambda X: evaluate(p, X, executor=executor)),
+                                   lambda *a: None, int(self.seed))
+        finally:
+            if own_pool is not None:
+                own_pool.shutdown()
+        return stage
+
     def fit(self, model) -> TuneResult:
         """Tune for an identified model.
 
@@ -497,16 +546,28 @@ class FlcTuner:
                                       lin_horizon, lin_nominal, objective, make_cb, seed)
             pd_params = pd_space.parameters(np.asarray(pd_stage.x))
             x_pd = flc_space.from_pd(pd_params)
-            flc_stage, runners = self._stage("flc", flc_space, [x_pd, flc_space.x0()], 0.08, plan, against,
+            # The same PD with the identified dead zone compensated by a steep surface near zero.
+            seeds = [flc_space.from_pd_deadzone(pd_params, model.params.dead, inner=w) for w in (0.05, 0.1)]
+            starts = _unique_rows([x_pd, *seeds, flc_space.x0()])
+            flc_stage, runners = self._stage("flc", flc_space, starts, 0.08, plan, against,
                                              common, lin_horizon, lin_nominal, objective, make_cb, seed)
-            # The best candidates (fixed-point arithmetic, candidate tables), best first; the first
-            # whose compiled table (what `twsbr lut` builds) keeps the robot up is the result.
+            # The best candidates (fixed-point arithmetic, candidate tables) are re-run over the
+            # paper's 30 s on every plant: the search horizon cannot see slow events (the position
+            # loop reversing the command through the dead zone). The order: search cost plus the
+            # worst fraction of the 30 s spent outside the settling band after 1 s. The first finalist whose compiled table
+            # (what `twsbr lut` builds) keeps every robot up is the result.
             finals = _unique_rows([np.asarray(flc_stage.x)] + [np.asarray(x) for x in runners])[: plan.finalists]
-            fixed_problem = TuningProblem(flc_space.with_arithmetic("fixed"), model="nonlinear",
-                                          horizon=self.horizon, **common)
+            fixed_space = flc_space.with_arithmetic("fixed")
+            fixed_problem = TuningProblem(fixed_space, model="nonlinear", horizon=self.horizon, **common)
             cand_costs = evaluate(fixed_problem, np.vstack(finals + [flc_space.x0()]), executor=executor)
             start_cost = float(cand_costs[-1])
-            order = [int(i) for i in np.argsort(cand_costs[:-1], kind="stable")]
+            cand_costs = cand_costs[:-1]
+            band_spec = CostSpec.from_dict({**cost.to_dict(), "w_itae": 0.0, "w_ise": 0.0, "w_effort": 0.0,
+                                            "w_chatter": 0.0, "w_x": 0.0, "w_band": 1.0})
+            long_problem = TuningProblem(fixed_space, model="nonlinear", horizon=self.verify_horizon,
+                                         **{**common, "cost": band_spec})
+            long_costs = evaluate(long_problem, np.vstack(finals), executor=executor)
+            order = [int(i) for i in np.argsort(cand_costs + long_costs, kind="stable")]
             compiler = self.compiler or compile_program
             chosen = None
             finalists = []
@@ -515,7 +576,8 @@ class FlcTuner:
                 program, lut_report = compiler(desc_i)
                 lut_report = _plain({k: v for k, v in lut_report.items() if k != "seconds"})
                 c = float(evaluate(_ProgramProblem(program, fixed_problem), np.zeros((1, 1)))[0])
-                finalists.append({"candidate_cost": float(cand_costs[i]), "compiled_cost": c,
+                finalists.append({"candidate_cost": float(cand_costs[i]), "long_band_cost": float(long_costs[i]),
+                                  "compiled_cost": c,
                                   "lut": {k: lut_report.get(k) for k in ("shape", "bytes", "max_error", "met")}})
                 if chosen is None or c < chosen[1]:
                     chosen = (i, c, program, lut_report)
@@ -561,6 +623,10 @@ class FlcTuner:
                                     linear_nominal=lin_nominal if phase == "linear" else None, **common)
             opt = make_optimizer(self.optimizer, generations=gens, popsize=pop,
                                  init_sigma=sigma if init is None else None)
+            if init is not None:
+                # Continue from the previous phase's population, with the start points kept in it
+                # (a linear-model optimum need not be good on the nonlinear model).
+                init = np.vstack([init[:1], x0, init[1:]])[:pop]
             res = opt.minimize(objective(problem), space.n, x0=x0 if init is None else None, init=init,
                                seed=seed + (0 if phase == "linear" else 7), callback=make_cb(name, phase),
                                phase=f"{name}/{phase}")
