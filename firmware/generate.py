@@ -20,11 +20,10 @@ All constants are computed here from the robot file (``[robot]``,
 
 from __future__ import annotations
 
-import hashlib
 import json
 import math
 import zlib
-from dataclasses import asdict, dataclass, field, fields, replace
+from dataclasses import asdict, dataclass, field, fields
 from importlib import resources
 from pathlib import Path
 from typing import Any, Mapping

@@ -21,7 +21,7 @@ import numpy as np
 
 from twsbr.errors import ToolchainError
 from twsbr.firmware.harness import Harness
-from twsbr.firmware.twin import TickIn, TickOut
+from twsbr.firmware.twin import TickOut
 
 __all__ = ["control_records", "host_control", "avr_control", "app_records", "host_app", "avr_app",
            "AvrTiming", "decode_app", "avr_timings", "MARK_CONTROL_STEP", "MARK_SCALED_TABLE", "MARK_TABLE",

@@ -22,7 +22,7 @@ from twsbr.firmware.generate import FirmwareConfig, write_sketch
 from twsbr.firmware.pil import (FAULT_NACK, FAULT_RESET, THETA_TOLERANCE, compare, python_reference, run_pil)
 from twsbr.firmware.testing import preset_core, toolchain_or_fail
 from twsbr.firmware.twin import AppTwin, TickIn
-from twsbr.plant import RobotParams, SensorConfig
+from twsbr.plant import SensorConfig
 from twsbr.plant.scenario import Scenario
 
 TICK_BUDGET = 16_000  # 1 ms at 16 MHz
