@@ -59,14 +59,14 @@ class _MFTable:
                 c.append(0.0), id_.append(0.0)
             else:
                 c.append(c_), id_.append(_VERTICAL if d_ == c_ else 1.0 / (d_ - c_))
-        self.b, self.ia = np.array(b), np.array(ia)
-        self.c, self.id = np.array(c), np.array(id_)
+        self.b, self.ia = np.array(b)[:, None], np.array(ia)[:, None]
+        self.c, self.id = np.array(c)[:, None], np.array(id_)[:, None]
 
     def __call__(self, x: np.ndarray) -> np.ndarray:
-        xc = x[:, None]
-        left = (xc - self.b) * self.ia
+        """Memberships of ``x`` (N,) in every set: shape (K, N)."""
+        left = (x - self.b) * self.ia
         left += 1.0
-        right = (self.c - xc) * self.id
+        right = (self.c - x) * self.id
         right += 1.0
         np.minimum(left, right, out=left)
         np.clip(left, 0.0, 1.0, out=left)
@@ -142,13 +142,19 @@ class Evaluator:
                 self._setup_envelope()
         else:
             self._lo, self._hi = fis.output.lo, fis.output.hi
-            self._z = np.array([fis.output.values[r.output] for r in fis.rules])
+            self._z = np.array([fis.output.values[r.output] for r in self._sorted_rules])
         self._default = 0.5 * (self._lo + self._hi)
 
     # -- rules --------------------------------------------------------------
     def _setup_rules(self) -> None:
+        # Rules are kept sorted by consequent so that the firing strengths come
+        # out grouped by output set (rows of a (R, N) array).
         rules = self.fis.rules
-        self._w = np.array([r.weight for r in rules])
+        out = np.array([r.output for r in rules])
+        order = np.argsort(out, kind="stable")
+        rules = [rules[i] for i in order]
+        self._sorted_rules = rules
+        self._w = np.array([r.weight for r in rules])[:, None]
         self._unit_weights = bool(np.all(self._w == 1.0))
         simple = all(r.connective == "and" and None not in r.inputs and not any(r.negate) for r in rules)
         self._simple = simple
@@ -156,7 +162,7 @@ class Evaluator:
             self._ri = np.array([r.inputs[0] for r in rules])
             self._rj = np.array([r.inputs[1] for r in rules])
         else:
-            # Extended columns: [mu (K), 1 - mu (K), 1, 0]; pick per rule.
+            # Extended rows: [mu (K), 1 - mu (K), 1, 0]; pick per rule.
             cols = []
             for v_idx, var in enumerate(self.fis.inputs):
                 k = len(var.sets)
@@ -169,32 +175,30 @@ class Evaluator:
                         col.append(i + (k if r.negate[v_idx] else 0))
                 cols.append(np.array(col))
             self._ri, self._rj = cols
-            self._is_or = np.array([r.connective == "or" for r in rules])
-        out = np.array([r.output for r in rules])
-        order = np.argsort(out, kind="stable")
-        self._order = order
+            self._is_or = np.array([r.connective == "or" for r in rules])[:, None]
         used, starts = np.unique(out[order], return_index=True)
         self._used = used  # output indices that have rules
         self._starts = starts
         self._one_rule_per_output = len(used) == len(rules)
 
     def _firing(self, e: np.ndarray, de: np.ndarray) -> np.ndarray:
+        """Firing strengths, shape (R, N), rules sorted by consequent."""
         me = self._mf[0](e)
         md = self._mf[1](de)
         f = self.fis
         if self._simple:
-            ae = me[:, self._ri]
-            ad = md[:, self._rj]
+            ae = me[self._ri]
+            ad = md[self._rj]
             if f.and_method == "min":
                 w = np.minimum(ae, ad, out=ae)
             else:
                 w = np.multiply(ae, ad, out=ae)
         else:
             n = e.shape[0]
-            one, zero = np.ones((n, 1)), np.zeros((n, 1))
-            me = np.concatenate([me, 1.0 - me, one, zero], axis=1)
-            md = np.concatenate([md, 1.0 - md, one, zero], axis=1)
-            ae, ad = me[:, self._ri], md[:, self._rj]
+            one, zero = np.ones((1, n)), np.zeros((1, n))
+            me = np.concatenate([me, 1.0 - me, one, zero], axis=0)
+            md = np.concatenate([md, 1.0 - md, one, zero], axis=0)
+            ae, ad = me[self._ri], md[self._rj]
             w_and = np.minimum(ae, ad) if f.and_method == "min" else ae * ad
             w_or = np.maximum(ae, ad) if f.or_method == "max" else ae + ad - ae * ad
             w = np.where(self._is_or, w_or, w_and)
@@ -203,10 +207,10 @@ class Evaluator:
         return w
 
     def _activations(self, w: np.ndarray) -> np.ndarray:
-        """Largest firing strength per used output set: shape (N, G)."""
+        """Largest firing strength per used output set: shape (G, N)."""
         if self._one_rule_per_output:
-            return w[:, self._order]
-        return np.maximum.reduceat(w[:, self._order], self._starts, axis=1)
+            return w
+        return np.maximum.reduceat(w, self._starts, axis=0)
 
     # -- inclusion-exclusion --------------------------------------------------
     def _setup_inclusion_exclusion(self) -> bool:
@@ -257,8 +261,8 @@ class Evaluator:
         self._ie_top = np.array([lv[-1] for lv in levels])
         self._ie_nbands = lmax
         if lmax == 1:
-            self._ie_f = np.array([f[0] for f in fco])  # (T, 3)
-            self._ie_g = np.array([g_[0] for g_ in gco])  # (T, 4)
+            self._ie_fT = np.array([f[0] for f in fco]).T[:, :, None]  # (3, T, 1)
+            self._ie_gT = np.array([g_[0] for g_ in gco]).T[:, :, None]  # (4, T, 1)
         else:
             lev = np.full((t, lmax + 1), np.inf)
             fpad = np.zeros((t, lmax, 3))
@@ -276,36 +280,35 @@ class Evaluator:
 
     def _centroid_ie(self, act: np.ndarray) -> np.ndarray:
         mem = self._ie_members
-        c = act[:, mem[:, 0]]
+        c = act[mem[:, 0]]
         for s in range(1, mem.shape[1]):
-            np.minimum(c, act[:, mem[:, s]], out=c)
-        np.minimum(c, self._ie_top, out=c)
+            np.minimum(c, act[mem[:, s]], out=c)
+        np.minimum(c, self._ie_top[:, None], out=c)
         if self._ie_nbands == 1:
-            f, g = self._ie_f, self._ie_g
-            F = f[:, 2] * c
-            F += f[:, 1]
+            f, g = self._ie_fT, self._ie_gT
+            F = f[2] * c
+            F += f[1]
             F *= c
-            F += f[:, 0]
-            G = g[:, 3] * c
-            G += g[:, 2]
+            F += f[0]
+            G = g[3] * c
+            G += g[2]
             G *= c
-            G += g[:, 1]
+            G += g[1]
             G *= c
-            G += g[:, 0]
+            G += g[0]
         else:
             lev = self._ie_levels
             t, lmax = lev.shape[0], self._ie_nbands
             band = np.zeros(c.shape, dtype=np.intp)
             for j in range(1, lmax):
-                band += c > lev[:, j]  # strict: c == top stays in the last band
-            np.minimum(band, lmax - 1, out=band)
-            flat = band + np.arange(t) * lmax
-            u = c - lev[np.arange(t), band]
+                band += c > lev[:, j:j + 1]  # strict: c == top stays in the last band
+            flat = band + (np.arange(t) * lmax)[:, None]
+            u = c - lev[np.arange(t)[:, None], band]
             f, g = self._ie_f[flat], self._ie_g[flat]
             F = ((f[..., 2] * u + f[..., 1]) * u) + f[..., 0]
             G = (((g[..., 3] * u + g[..., 2]) * u + g[..., 1]) * u) + g[..., 0]
-        den = F @ self._ie_sign
-        num = G @ self._ie_sign
+        den = self._ie_sign @ F
+        num = self._ie_sign @ G
         return self._finish(num, den)
 
     def _finish(self, num: np.ndarray, den: np.ndarray) -> np.ndarray:
@@ -435,14 +438,14 @@ class Evaluator:
     def _eval_flat(self, e: np.ndarray, de: np.ndarray) -> np.ndarray:
         w = self._firing(e, de)
         if self.fis.kind == "sugeno":
-            num = w @ self._z
+            num = self._z @ w
             if self.fis.defuzz == "wtsum":
                 return num
-            return self._finish(num, w.sum(axis=1))
+            return self._finish(num, w.sum(axis=0))
         act = self._activations(w)
         if self.method == "inclusion-exclusion":
             return self._centroid_ie(act)
-        return self._defuzz_envelope(act)
+        return self._defuzz_envelope(np.ascontiguousarray(act.T))
 
     def evaluate(self, e: Any, de: Any, *, workers: int | None = None, chunk: int = 8192) -> np.ndarray:
         """Exact crisp output, vectorized.
