@@ -339,23 +339,25 @@ class Simulator:
         """Per-robot gyro bias, accelerometer offset and start-up calibration, from the seeds."""
         cfg = self.sensors
         n = len(self._uniq_seeds)
-        bias = np.zeros(n)
-        offset = np.zeros(n)
-        cal = np.zeros(n)
+        ncal = max(int(cfg.calib_samples), 1) if cfg.calibrate_gyro else 0
+        first = np.empty((n, 2 + ncal))  # per robot: bias, offset, calibration samples (one stream)
         self._rng_main = []
         self._rng_aux = []
+        gen = lambda seed, kid: np.random.Generator(np.random.PCG64(np.random.SeedSequence(seed, spawn_key=(kid,))))  # noqa: E731
         for j, seed in enumerate(self._uniq_seeds):
-            kids = np.random.SeedSequence(int(seed)).spawn(3)
-            rd = np.random.Generator(np.random.PCG64(kids[0]))
-            bias[j] = rd.standard_normal() * cfg.gyro_bias_std
-            offset[j] = rd.standard_normal() * cfg.accel_offset_std
-            if cfg.calibrate_gyro:
-                # Mean of raw readings at rest (firmware start-up calibration).
-                noise = rd.standard_normal(max(int(cfg.calib_samples), 1)) * cfg.gyro_noise
-                raw = np.clip(np.rint((bias[j] + noise) * GYRO_LSB_PER_DPS), -32768, 32767)
-                cal[j] = raw.mean()
-            self._rng_main.append(np.random.Generator(np.random.PCG64(kids[1])))
-            self._rng_aux.append(np.random.Generator(np.random.PCG64(kids[2])))
+            # Streams of SeedSequence(seed).spawn(3): 0 robot draws, 1 noise, 2 noise of the unused channels.
+            seed = int(seed)
+            gen(seed, 0).standard_normal(out=first[j])
+            self._rng_main.append(gen(seed, 1))
+            if self.full_raw:  # only when those channels are simulated
+                self._rng_aux.append(gen(seed, 2))
+        bias = first[:, 0] * cfg.gyro_bias_std
+        offset = first[:, 1] * cfg.accel_offset_std
+        cal = np.zeros(n)
+        if ncal:
+            # Mean of raw readings at rest (firmware start-up calibration).
+            raw = np.clip(np.rint((bias[:, None] + first[:, 2:] * cfg.gyro_noise) * GYRO_LSB_PER_DPS), -32768, 32767)
+            cal = raw.mean(axis=1)
         idx = self._seed_index
         #: Gyro bias of each robot [deg/s] and accelerometer y offset [g].
         self.gyro_bias = bias[idx]
