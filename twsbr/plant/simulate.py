@@ -443,8 +443,8 @@ class Simulator:
 
         Every element goes through the same floating-point operations, in the same
         order, as :func:`twsbr.plant.dynamics.accelerations` written with the
-        per-robot constants; rows are only stacked to save numpy calls. Leaves
-        sin, cos, a12 cos and 1/det in the scratch (see :meth:`_deriv`).
+        per-robot constants, each into a preallocated (B,) buffer. Leaves sin,
+        cos, a12 cos and 1/det in the scratch (see :meth:`_deriv`).
         """
         s, c, ad, q, t1, f1, f2, k, inv = self._scr
         mul, sub, add = np.multiply, np.subtract, np.add
