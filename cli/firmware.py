@@ -13,11 +13,9 @@ wheel-speed and position path) with the excitation generated on board.
 from __future__ import annotations
 
 import argparse
-import re
 import sys
-from pathlib import Path
 
-from twsbr.cli.common import emit_json, progress
+from twsbr.cli.common import emit_json
 from twsbr.errors import ParameterError
 
 __all__ = ["HELP", "add_arguments", "run"]
@@ -48,84 +46,36 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--json", action="store_true", help="print one JSON document")
 
 
-def _default_name(text: str) -> str:
-    name = re.sub(r"[^A-Za-z0-9_]", "_", text).strip("_") or "flc"
-    name = "twsbr_" + name if not name.startswith("twsbr") else name
-    if name[0].isdigit():
-        name = "t" + name
-    return name[:40]
-
-
 def run(args: argparse.Namespace) -> int:
-    from twsbr.firmware.core import BaselineCore
-    from twsbr.firmware.generate import firmware_config, write_sketch
-    from twsbr.plant.params import load_robot
+    from twsbr.firmware.build import FLASH_LIMIT, RAM_LIMIT
+    from twsbr.firmware.pipeline import make_firmware
 
     if bool(args.controller) == bool(args.excite):
         raise ParameterError("give either a CONTROLLER file or --excite SPEC (not both)")
-    params, extra = (None, {})
-    if args.robot:
-        params, extra = load_robot(args.robot)
-    if args.excite:
-        from twsbr.datasets.excitation import parse_excitation
-
-        spec = parse_excitation(args.excite)
-        core = BaselineCore(rate=200.0)
-        source = {"kind": "identification", "excitation": spec.to_string()}
-        cfg = firmware_config(params, extra, name=args.name or "twsbr_ident", excitation=spec.to_string())
-    else:
-        from twsbr.firmware.lutcore import load_core
-
-        progress(f"firmware: reading {args.controller}")
-        core, source = load_core(args.controller, max_error=args.max_error, budget=args.budget, grid=args.grid)
-        cname = (core.program.controller or {}).get("name") or Path(args.controller).stem
-        cfg = firmware_config(params, extra, name=args.name or _default_name(str(cname)))
-    folder = write_sketch(args.output, core, cfg, source=source)
-    progress(f"firmware: wrote {folder}")
-    doc = {"sketch": str(folder), "ino": str(folder / f"{cfg.name}.ino"), "name": cfg.name,
-           "core": core.describe(), "config": cfg.to_dict(), "source": source,
-           "files": sorted(p.name for p in folder.iterdir() if p.is_file())}
-    if args.build or args.verify or args.arduino:
-        from twsbr.firmware.build import FLASH_LIMIT, RAM_LIMIT, build_sketch
-
-        res = build_sketch(folder, method="make")
-        doc["build"] = res.to_dict()
-        doc["build"]["within_limits"] = res.within_limits
-        if not args.json:
-            print(f"avr-gcc: flash {res.flash} bytes (limit {FLASH_LIMIT}), static RAM {res.ram} bytes "
-                  f"(limit {RAM_LIMIT}) -> {res.hex}")
-        if args.arduino:
-            res2 = build_sketch(folder, method="arduino-mk")
-            doc["build_arduino"] = res2.to_dict()
-            if not args.json:
-                print(f"arduino-mk: flash {res2.flash} bytes, static RAM {res2.ram} bytes -> {res2.hex}")
-        if not res.within_limits:
-            print(f"twsbr firmware: error: the image exceeds the limits (flash {res.flash}/{FLASH_LIMIT}, "
-                  f"RAM {res.ram}/{RAM_LIMIT})", file=sys.stderr)
-            if args.json:
-                emit_json(doc)
-            return 1
-        if args.verify:
-            from twsbr.firmware.pil import compare, python_reference, run_pil
-            from twsbr.plant.params import RobotParams
-            from twsbr.plant.sensors import SensorConfig
-
-            robot = params or RobotParams()
-            sensors = SensorConfig.from_dict(dict(extra.get("sensors", {})))
-            progress(f"firmware: processor-in-the-loop, {args.duration:g} s in simavr")
-            pil = run_pil(res.elf, cfg, params=robot, sensors=sensors, duration=args.duration)
-            ref = python_reference(core, cfg, params=robot, sensors=sensors, duration=args.duration,
-                                   excitation=pil.r)
-            doc["verify"] = compare(pil, ref)
-            if not args.json:
-                v = doc["verify"]
-                print(f"simavr: tick {v['tick_cycles_max']} cycles max ({v['tick_cycles_max'] / 16:.0f} us), "
-                      f"control step {v['control_cycles_max']} cycles; theta vs Python simulation: max "
-                      f"{v['theta_max_abs_diff']:.4f} rad, rms {v['theta_rms_diff']:.4f} rad "
-                      f"({'within' if v['within_tolerance'] else 'OUTSIDE'} tolerance); "
-                      f"{'balances' if v['pil_balanced'] else 'does NOT balance'}")
+    doc = make_firmware(args.controller, args.output, excite=args.excite, robot=args.robot, name=args.name,
+                        build=args.build, arduino=args.arduino, verify=args.verify, duration=args.duration,
+                        max_error=args.max_error, budget=args.budget, grid=args.grid)
     if args.json:
         emit_json(doc)
     else:
+        if "build" in doc:
+            b = doc["build"]
+            print(f"avr-gcc: flash {b['flash']} bytes (limit {FLASH_LIMIT}), static RAM {b['ram']} bytes "
+                  f"(limit {RAM_LIMIT}) -> {b['hex']}")
+        if "build_arduino" in doc:
+            b = doc["build_arduino"]
+            print(f"arduino-mk: flash {b['flash']} bytes, static RAM {b['ram']} bytes -> {b['hex']}")
+        if "verify" in doc:
+            v = doc["verify"]
+            print(f"simavr: tick {v['tick_cycles_max']} cycles max ({v['tick_cycles_max'] / 16:.0f} us), "
+                  f"control step {v['control_cycles_max']} cycles; theta vs Python simulation: max "
+                  f"{v['theta_max_abs_diff']:.4f} rad, rms {v['theta_rms_diff']:.4f} rad "
+                  f"({'within' if v['within_tolerance'] else 'OUTSIDE'} tolerance); "
+                  f"{'balances' if v['pil_balanced'] else 'does NOT balance'}")
         print(f"sketch: {doc['ino']}")
+    if "build" in doc and not doc["build"]["within_limits"]:
+        b = doc["build"]
+        print(f"twsbr firmware: error: the image exceeds the limits (flash {b['flash']}/{FLASH_LIMIT}, "
+              f"static RAM {b['ram']}/{RAM_LIMIT})", file=sys.stderr)
+        return 1
     return 0

@@ -471,6 +471,9 @@ def write_sketch(out_dir, core, cfg: FirmwareConfig, *, source: Mapping[str, Any
     source : mapping, optional
         Where the controller came from (recorded in ``config.json`` and the hash).
     """
+    core_rate = float(getattr(core, "rate", cfg.rate))
+    if abs(core_rate - cfg.rate) > 1e-9:
+        raise ParameterError(f"the controller was compiled for {core_rate:g} Hz but the firmware runs at {cfg.rate} Hz")
     folder = Path(out_dir) / cfg.name
     folder.mkdir(parents=True, exist_ok=True)
     (folder / "host").mkdir(exist_ok=True)

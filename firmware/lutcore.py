@@ -133,7 +133,7 @@ class LutCore(ControlCore):
         extra = ("/* the table path alone (input scaling excluded): qe, qd already saturated to the axes;\n"
                  "   returns the interpolated value in 2^-TWSBR_VALUE_SHIFT counts */\n"
                  "int32_t twsbr_table_lookup(int16_t qe, int16_t qd);\n")
-        header = control_header(self.theta_lsb, self.omega_lsb, self.speed_lsb, extra=extra)
+        header = control_header(self.theta_lsb, self.omega_lsb, self.speed_lsb, extra=extra, rate=self.rate)
         source = _SOURCE.replace("@U_FRAC@", str(U)).replace("@VF_FRAC@", str(fp.VF_FRAC)) \
                         .replace("@ALPHA_BITS@", str(fp.ALPHA_BITS))
         return {"twsbr_control.h": header, "twsbr_control.c": source, "twsbr_lut_table.h": table_h}
