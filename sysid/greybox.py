@@ -696,6 +696,8 @@ class GreyBoxEstimator:
         theta, zc, _, _, _ = self._lm(cwin, names, theta, zc, base, wts, max_iter=10, fit_params=False)
         for npass in range(3):
             if npass:
+                if npass == 2:
+                    self._sub = self.substeps  # the weights of the fine stage need the fine integration
                 self._reweight(cwin, names, theta, zc, base, wts)
             theta, zc, _, it, _ = self._lm(cwin, names, theta, zc, base, wts, max_iter=self.max_iter)
             iters += it
@@ -711,14 +713,14 @@ class GreyBoxEstimator:
         z = initial_states(win)
         prefix = self._prefix(win, Lc)
         theta, z, _, _, _ = self._lm(prefix, names, theta, z, base, wts, max_iter=10, fit_params=False)
-        theta, z, _, _, _ = self._lm(win, names, theta, z, base, wts, max_iter=10, fit_params=False)
         converged = False
-        for npass in range(4):
-            change = self._reweight(win, names, theta, z, base, wts)
-            if npass and change < 0.05:
+        for npass in range(3):
+            # The first pass keeps the coarse stage's weights (the states are not
+            # fitted over the whole windows yet); then the weights follow the residuals.
+            if npass and self._reweight(win, names, theta, z, base, wts) < 0.15 and converged:
                 break
-            theta, z, cost, it, converged = self._lm(win, names, theta, z, base, wts, max_iter=self.max_iter,
-                                                     lam=1e-4)
+            theta, z, cost, it, converged = self._lm(win, names, theta, z, base, wts,
+                                                     max_iter=3 if npass == 0 else self.max_iter, lam=1e-4)
             iters += it
         Jp, Jz, r = self._jacobian(win, names, theta, z, base, wts)
         # Robust covariance clustered over blocks of consecutive windows (~block seconds).

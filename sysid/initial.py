@@ -269,8 +269,19 @@ class EquationErrorLS:
         e2 = A2 @ beta0 - b2
         w1 = 1.0 / max(float(np.std(e1)), 1e-12)
         w2 = 1.0 / max(float(np.std(e2)), 1e-12)
-        costs = []
+        # Grid: unconstrained least squares ranks the dead zones (fast); the convex,
+        # constrained fit then runs around the best ones.
+        ranked = []
         for d in grid:
+            A1, b1, A2, b2 = self._columns(parts, d)
+            A = np.vstack([A1 * w1, A2 * w2])
+            b = np.concatenate([b1 * w1, b2 * w2])
+            res = np.linalg.lstsq(A, b, rcond=None)[1]
+            ranked.append((float(res[0]) if res.size else float(np.sum((A @ np.linalg.lstsq(A, b, rcond=None)[0]
+                                                                        - b) ** 2)), float(d)))
+        ranked.sort()
+        costs = []
+        for _, d in ranked[:3]:
             (beta, cost), _ = evaluate(d, w1, w2)
             costs.append((float(d), cost, beta))
         best = min(range(len(costs)), key=lambda i: costs[i][1])

@@ -74,6 +74,8 @@ class IdentifyConfig:
         Tilt counted as a fall when splitting [rad].
     blackbox : bool
         Also identify the black-box model.
+    validation : bool
+        Compute the k-step fits and residual tests (the slowest part after the fit).
     """
 
     fixed: tuple = ()
@@ -86,6 +88,7 @@ class IdentifyConfig:
     use_raw: bool = True
     fall_angle: float = 0.6
     blackbox: bool = True
+    validation: bool = True
 
     def to_dict(self) -> dict:
         return {k: (list(v) if isinstance(v, tuple) else v) for k, v in self.__dict__.items()}
@@ -427,6 +430,7 @@ def identify(logs, *, known: RobotParams | None = None, sensors: SensorConfig | 
         out_sensors = replace(sensors, imu_height=float(nus.get("imu_height", sensors.imu_height)),
                               filter_weight=float(nus.get("filter_weight", sensors.filter_weight)))
         # 5. Validation of the grey-box.
+    if gb is not None and config.validation:
         say("identify: validation (k-step-ahead predictions, residuals)")
         t0 = time.perf_counter()
         nval = sum(o.n for o in vobs)

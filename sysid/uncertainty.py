@@ -18,7 +18,9 @@ Two covariances come from it:
   dynamics).
 
 The reported standard error is the larger of the two per parameter, and the
-95 % interval is ``estimate +/- 1.96 std`` clipped to the physical bounds.
+95 % interval is ``estimate +/- t std`` clipped to the physical bounds, with
+``t`` the 97.5 % quantile of Student's t with ``G - 1`` degrees of freedom
+(``G`` clusters), the usual small-sample rule for cluster-robust inference.
 A parameter is *identifiable* when the data pin it down: its relative
 standard error is below ``rel_tol`` (or, for the dead zone and the Coulomb
 torque, whose truth may be zero, its standard error is below an absolute
@@ -98,6 +100,14 @@ class CovarianceResult:
     cov: np.ndarray
     sigma2: float
     condition: float
+    dof: float = float("inf")
+
+    @property
+    def z95(self) -> float:
+        """Two-sided 95 % quantile: Student's t with the clusters' degrees of freedom."""
+        from scipy.stats import t as student_t
+
+        return float(student_t.ppf(0.975, self.dof)) if np.isfinite(self.dof) else Z95
 
     @property
     def std(self) -> np.ndarray:
@@ -110,13 +120,15 @@ class CovarianceResult:
 
     def to_dict(self) -> dict:
         return {"names": list(self.names), "cov": self.cov.tolist(), "classical": self.classical.tolist(),
-                "robust": self.robust.tolist(), "sigma2": self.sigma2, "condition": self.condition}
+                "robust": self.robust.tolist(), "sigma2": self.sigma2, "condition": self.condition,
+                "dof": self.dof if np.isfinite(self.dof) else None}
 
     @classmethod
     def from_dict(cls, d: dict) -> "CovarianceResult":
         return cls(names=tuple(d["names"]), classical=np.asarray(d["classical"], dtype=float),
                    robust=np.asarray(d["robust"], dtype=float), cov=np.asarray(d["cov"], dtype=float),
-                   sigma2=float(d["sigma2"]), condition=float(d["condition"]))
+                   sigma2=float(d["sigma2"]), condition=float(d["condition"]),
+                   dof=float(d["dof"]) if d.get("dof") is not None else float("inf"))
 
 
 def profiled_normal_equations(Jp, Jz, r, *, damping: float = 0.0, active=None):
@@ -229,7 +241,7 @@ def profiled_covariance(Jp, Jz, r, names, *, dof: int | None = None, groups=None
     s = np.maximum(sc, sr)
     cov = corr * np.outer(s, s)
     return CovarianceResult(names=tuple(names), classical=classical, robust=robust, cov=cov, sigma2=sigma2,
-                            condition=cond)
+                            condition=cond, dof=float(max(G - 1, 1)))
 
 
 def parameter_estimates(values: dict, cov: CovarianceResult, *, lower: dict, upper: dict, units: dict,
@@ -256,8 +268,9 @@ def parameter_estimates(values: dict, cov: CovarianceResult, *, lower: dict, upp
     for name in cov.names:
         v = float(values[name])
         s = float(std[name])
-        lo = max(v - Z95 * s, lower.get(name, -np.inf))
-        hi = min(v + Z95 * s, upper.get(name, np.inf))
+        q = cov.z95
+        lo = max(v - q * s, lower.get(name, -np.inf))
+        hi = min(v + q * s, upper.get(name, np.inf))
         if name in abs_tol:
             ident = s < abs_tol[name]
         else:
