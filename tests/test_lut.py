@@ -8,7 +8,7 @@ import pytest
 from twsbr.errors import ParameterError
 from twsbr.fuzzy import preset
 from twsbr.fuzzy.lut import compile_lut, is_exact_bilinear, lut_bytes, minimax_values
-from twsbr.fuzzy.lut_grid import aligned_breakpoints, anchors, axis_scale, optimize_breakpoints, redistribute, \
+from twsbr.fuzzy.lut_grid import aligned_breakpoints, axis_scale, optimize_breakpoints, redistribute, \
     uniform_breakpoints
 from twsbr.fuzzy.lut_table import FRAC_ONE, Axis, Lut, interpolate_grid, lookup, reciprocals, segment_fraction
 from twsbr.fuzzy.presets import symmetric_partition
