@@ -33,7 +33,7 @@ def test_parse_scenarios():
     assert [s.kind for s in sc] == ["tilt", "tilt", "tilt", "tilt", "push", "push"]
     assert sc[2].value == pytest.approx(np.radians(6))
     assert [s.noise_seed for s in sc] == [0, 1, 0, 1, 0, 1]
-    assert parse_scenarios(None) == parse_scenarios("tilt=0.1,tilt=0.3")
+    assert parse_scenarios(None) == parse_scenarios("tilt=0.1,tilt=0.3,push=0.1")
     for bad in ("tilt=abc", "wobble=1", "noise=2", "tilt=2.0", "tilt"):
         with pytest.raises(ParameterError):
             parse_scenarios(bad)

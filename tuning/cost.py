@@ -77,7 +77,7 @@ class CostSpec:
     w_effort: float = 0.2
     w_chatter: float = 0.002
     w_x: float = 1.0
-    w_band: float = 0.5
+    w_band: float = 2.0
     band: float = 0.01
     t_band: float = 1.0
     fall_angle: float = 0.6

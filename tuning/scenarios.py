@@ -27,8 +27,11 @@ from twsbr.plant.params import RobotParams
 
 __all__ = ["Scenario", "parse_scenarios", "initial_states", "push_velocity", "DEFAULT_SCENARIOS"]
 
-#: Default search scenarios: a small and a large initial tilt.
-DEFAULT_SCENARIOS = "tilt=0.1,tilt=0.3"
+#: Default search scenarios: a small and a large initial tilt, and a push. The push makes the
+#: robot roll and the position loop bring it back within the horizon, so the command crosses
+#: the motors' dead zone, which a controller without dead-zone compensation does with a tilt
+#: spike (seen otherwise only in long runs).
+DEFAULT_SCENARIOS = "tilt=0.1,tilt=0.3,push=0.1"
 
 
 @dataclass(frozen=True)

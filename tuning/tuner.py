@@ -553,10 +553,12 @@ class FlcTuner:
                                              common, lin_horizon, lin_nominal, objective, make_cb, seed)
             # The best candidates (fixed-point arithmetic, candidate tables) are re-run over the
             # paper's 30 s on every plant: the search horizon cannot see slow events (the position
-            # loop reversing the command through the dead zone). The order: search cost plus the
-            # worst fraction of the 30 s spent outside the settling band after 1 s. The first finalist whose compiled table
+            # loop reversing the command through the dead zone). The order: finalists that never leave
+            # the settling band after 1 s first, then search cost plus the worst fraction of the 30 s
+            # spent outside the band. The dead-zone seeds are always finalists. The first finalist whose compiled table
             # (what `twsbr lut` builds) keeps every robot up is the result.
             finals = _unique_rows([np.asarray(flc_stage.x)] + [np.asarray(x) for x in runners])[: plan.finalists]
+            finals = _unique_rows(finals + seeds)
             fixed_space = flc_space.with_arithmetic("fixed")
             fixed_problem = TuningProblem(fixed_space, model="nonlinear", horizon=self.horizon, **common)
             cand_costs = evaluate(fixed_problem, np.vstack(finals + [flc_space.x0()]), executor=executor)
@@ -567,7 +569,10 @@ class FlcTuner:
             long_problem = TuningProblem(fixed_space, model="nonlinear", horizon=self.verify_horizon,
                                          **{**common, "cost": band_spec})
             long_costs = evaluate(long_problem, np.vstack(finals), executor=executor)
-            order = [int(i) for i in np.argsort(cand_costs + long_costs, kind="stable")]
+            # Finalists that never leave the band after 1 s (worst plant) first, then by cost.
+            inband = long_costs <= 1e-3
+            key = cand_costs + long_costs + np.where(inband, 0.0, 1.0)
+            order = [int(i) for i in np.argsort(key, kind="stable")]
             compiler = self.compiler or compile_program
             chosen = None
             finalists = []
