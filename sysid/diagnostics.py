@@ -148,7 +148,8 @@ def feedback_fraction(df: pd.DataFrame, *, lags: int = 3) -> tuple[float, np.nda
     residual : ndarray
         The unexplained part of ``u`` (rows k >= lags), the effective excitation.
     """
-    cols = [c for c in _OUTPUTS if c in df.columns]
+    cols = [c for c in _OUTPUTS if c in df.columns
+            and np.isfinite(pd.to_numeric(df[c], errors="coerce").to_numpy(dtype=float)).mean() > 0.5]
     u = pd.to_numeric(df["u"], errors="coerce").to_numpy(dtype=float)
     if not cols:
         return 0.0, u - np.nanmean(u)
