@@ -37,19 +37,24 @@ def _c_array(ctype: str, name: str, values) -> str:
 def _coarse(axis: str, bp) -> str:
     """Bucket index of an axis: ``idx[b]`` = largest segment with ``bp[i] <= lo + (b << shift)``.
 
-    The segment search starts there and steps forward, instead of a binary search.
+    The segment search starts there and steps forward, instead of a binary search; bit 7 says
+    whether a breakpoint lies inside the bucket (otherwise the start is the answer).
     """
     bp = [int(v) for v in bp]
     n, lo, hi = len(bp), bp[0], bp[-1]
     shift = 0
-    while ((hi - lo) >> shift) >= 64:
+    while ((hi - lo) >> shift) >= 128:
         shift += 1
     nb = ((hi - lo) >> shift) + 1
+    if n - 1 > 127:
+        raise ValueError(f"axis {axis}: at most 128 breakpoints")
     idx = []
     for b in range(nb):
-        q = lo + (b << shift)
-        i = max(k for k in range(n - 1) if bp[k] <= q)
-        idx.append(i)
+        q0, q1 = lo + (b << shift), lo + ((b + 1) << shift) - 1
+        i = max(k for k in range(n - 1) if bp[k] <= q0)
+        # bit 7: a breakpoint (of a segment start) lies inside the bucket, the search must step
+        step = any(q0 < bp[k] <= q1 for k in range(n - 1))
+        idx.append(i | (0x80 if step else 0))
     return (f"#define TWSBR_{axis.upper()}_CSH {shift}\n"
             + _c_array("uint8_t", f"twsbr_idx_{axis}", idx))
 
@@ -171,6 +176,10 @@ _SOURCE = r"""/* twsbr_control.c -- the table FLC of docs/fixed_point.md, genera
                     : (sh) >= 8 ? (((int32_t)(x) >> 8) >> ((sh) >= 8 ? (sh) - 8 : 0)) : ((int32_t)(x) >> (sh)))
 #define USHR32(x, sh) ((sh) >= 16 ? (uint32_t)((uint16_t)((uint32_t)(x) >> 16) >> ((sh) >= 16 ? (sh) - 16 : 0)) \
                     : (sh) >= 8 ? (((uint32_t)(x) >> 8) >> ((sh) >= 8 ? (sh) - 8 : 0)) : ((uint32_t)(x) >> (sh)))
+/* The fraction t >> RSH of a segment: t <= 2^(8+RSH) + w/2 + 2^(RSH-1) (w <= 32768 the segment width),
+ * so for 8 <= RSH < 16, t >> 8 < 2^16 and the rest of the shift can be done in 16 bits. */
+#define FRAC_SHR(t, sh) ((sh) >= 8 && (sh) < 16 ? (uint32_t)((uint16_t)((uint32_t)(t) >> 8) >> (((sh) - 8) & 7)) \
+                       : USHR32((t), (sh)))
 /* round half up and shift (x unchanged for sh == 0) */
 #define RS32(x, sh) ((sh) ? SHR32((int32_t)(x) + (int32_t)(1L << ((sh) ? (sh) - 1 : 0)), (sh)) : (int32_t)(x))
 #define RS64(x, sh) ((sh) ? (((int64_t)(x) + ((int64_t)1 << ((sh) ? (sh) - 1 : 0))) >> (sh)) : (int64_t)(x))
@@ -196,17 +205,57 @@ void twsbr_control_reset(void)
 
 static inline int32_t sat32(int32_t x, int32_t lo, int32_t hi) { return x < lo ? lo : x > hi ? hi : x; }
 
+/* RS((int64_t)x * m, sh) for |m| < 2^15 and 16 <= sh <= 46, in 32-bit arithmetic (docs/fixed_point.md 5:
+ * "a 32x16 -> 48-bit helper gives the same result"). x = xh 2^16 + xl; x m = (xh m + (xl m >> 16)) 2^16
+ * + (xl m & 0xFFFF); the rounding term 2^(sh-1) is added to the high part (or, for sh = 16, its carry). */
+static inline int32_t rs48(int32_t x, int16_t m, uint8_t sh)
+{
+	int32_t a = (int32_t)(int16_t)(x >> 16) * m;                /* |a| < 2^30 */
+	int32_t b = (int32_t)(uint16_t)(x & 0xFFFF) * (int32_t)m;   /* |b| < 2^31 */
+	int32_t h = a + (b >> 16);
+	if (sh == 16) return h + (int32_t)(((uint32_t)(b & 0xFFFF) + 0x8000UL) >> 16);
+	h += 1L << (sh - 17);
+	return h >> (sh - 16);
+}
+
 /* largest i in [0, n-2] with bp[i] <= q (q within [bp[0], bp[n-1]]): start from the
  * bucket index (the segment at the bucket's lower edge) and step forward */
 #define SEGMENT(axis, AX, q, out) do { \
-	uint8_t i_ = TWSBR_PGM_READ_BYTE(&twsbr_idx_##axis[(uint16_t)((q) - TWSBR_##AX##_LO) >> TWSBR_##AX##_CSH]); \
-	while (i_ < TWSBR_##AX##_N - 2 && (int16_t)TWSBR_PGM_READ_WORD(&twsbr_bp_##axis[i_ + 1]) <= (q)) i_++; \
+	uint8_t c_ = TWSBR_PGM_READ_BYTE(&twsbr_idx_##axis[(uint16_t)((q) - TWSBR_##AX##_LO) >> TWSBR_##AX##_CSH]); \
+	uint8_t i_ = c_ & 0x7F; \
+	if (c_ & 0x80) \
+		while (i_ < TWSBR_##AX##_N - 2 && (int16_t)TWSBR_PGM_READ_WORD(&twsbr_bp_##axis[i_ + 1]) <= (q)) i_++; \
 	(out) = i_; \
 } while (0)
 
 /* widening 16 x 16 -> 32 multiplies (avr-gcc: __mulhisi3 / __umulhisi3, ~20 cycles) */
 #define MUL16(a, b) ((int32_t)(int16_t)(a) * (int16_t)(b))
+#ifdef __AVR__
+/* unsigned 16 x 16 -> 32 with four hardware multiplies (no library call) */
+static inline uint32_t umul16(uint16_t a, uint16_t b)
+{
+	uint32_t r;
+	__asm__("mul %A1, %A2\n\t"
+	        "movw %A0, r0\n\t"
+	        "mul %B1, %B2\n\t"
+	        "movw %C0, r0\n\t"
+	        "mul %A1, %B2\n\t"
+	        "add %B0, r0\n\t"
+	        "adc %C0, r1\n\t"
+	        "clr r1\n\t"
+	        "adc %D0, r1\n\t"
+	        "mul %B1, %A2\n\t"
+	        "add %B0, r0\n\t"
+	        "adc %C0, r1\n\t"
+	        "clr r1\n\t"
+	        "adc %D0, r1"
+	        : "=&r"(r) : "r"(a), "r"(b) : "r0");
+	return r;
+}
+#define UMUL16(a, b) umul16((uint16_t)(a), (uint16_t)(b))
+#else
 #define UMUL16(a, b) ((uint32_t)(uint16_t)(a) * (uint16_t)(b))
+#endif
 
 /* a + round((b - a) * f / 256) for f in 0..256: the interpolation step. f = 256 gives b;
  * otherwise (b - a) * f fits 24 bits: two hardware multiplies on the AVR. */
@@ -250,8 +299,8 @@ static inline int32_t table_lookup(int16_t qe, int16_t qd)
 	SEGMENT(d, D, qd, j);
 	uint16_t de = (uint16_t)(qe - (int16_t)TWSBR_PGM_READ_WORD(&twsbr_bp_e[i])); /* 0..32768 */
 	uint16_t dd = (uint16_t)(qd - (int16_t)TWSBR_PGM_READ_WORD(&twsbr_bp_d[j]));
-	uint32_t fe = USHR32(UMUL16(de, TWSBR_PGM_READ_WORD(&twsbr_rcp_e[i])) + (TWSBR_E_RSH ? (1UL << (TWSBR_E_RSH ? TWSBR_E_RSH - 1 : 0)) : 0), TWSBR_E_RSH);
-	uint32_t fd = USHR32(UMUL16(dd, TWSBR_PGM_READ_WORD(&twsbr_rcp_d[j])) + (TWSBR_D_RSH ? (1UL << (TWSBR_D_RSH ? TWSBR_D_RSH - 1 : 0)) : 0), TWSBR_D_RSH);
+	uint32_t fe = FRAC_SHR(UMUL16(de, TWSBR_PGM_READ_WORD(&twsbr_rcp_e[i])) + (TWSBR_E_RSH ? (1UL << (TWSBR_E_RSH ? TWSBR_E_RSH - 1 : 0)) : 0), TWSBR_E_RSH);
+	uint32_t fd = FRAC_SHR(UMUL16(dd, TWSBR_PGM_READ_WORD(&twsbr_rcp_d[j])) + (TWSBR_D_RSH ? (1UL << (TWSBR_D_RSH ? TWSBR_D_RSH - 1 : 0)) : 0), TWSBR_D_RSH);
 	uint16_t f_e = fe > 256 ? 256 : (uint16_t)fe;
 	uint16_t f_d = fd > 256 ? 256 : (uint16_t)fd;
 	const int16_t *t = twsbr_table + (uint16_t)i * TWSBR_D_N + j;
@@ -305,6 +354,10 @@ int16_t twsbr_control_step(int16_t theta, int16_t omega, int16_t speed)
 		integ = sat32(integ + theta, -TWSBR_I_MAX, TWSBR_I_MAX);
 #if TWSBR_KI_32
 	ui = sat32(RS32(integ * TWSBR_KI_M, TWSBR_KI_SH), -TWSBR_UI_MAX, TWSBR_UI_MAX);
+#elif TWSBR_KI_SH >= 16 && TWSBR_KI_SH <= 46
+	ui = sat32(rs48(integ, TWSBR_KI_M, TWSBR_KI_SH), -TWSBR_UI_MAX, TWSBR_UI_MAX);
+#elif TWSBR_KI_SH > 46
+	ui = 0; /* |integ * KI_M| < 2^46 <= 2^(sh-1): the rounded shift is 0 */
 #else
 	{
 		int64_t v = RS64((int64_t)integ * TWSBR_KI_M, TWSBR_KI_SH);
@@ -324,6 +377,10 @@ int16_t twsbr_control_step(int16_t theta, int16_t omega, int16_t speed)
 		int32_t uvv = RS32(vf * TWSBR_KV_M, TWSBR_KV_SH);
 #if TWSBR_KX_32
 		uvv += RS32(pos * TWSBR_KX_M, TWSBR_KX_SH);
+#elif TWSBR_KX_SH >= 16 && TWSBR_KX_SH <= 46
+		uvv += rs48(pos, TWSBR_KX_M, TWSBR_KX_SH);
+#elif TWSBR_KX_SH > 46
+		/* |pos * KX_M| < 2^46 <= 2^(sh-1): the rounded shift is 0 */
 #else
 		uvv += (int32_t)RS64((int64_t)pos * TWSBR_KX_M, TWSBR_KX_SH);
 #endif
