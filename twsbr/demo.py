@@ -99,7 +99,7 @@ def _one_line(step: str, doc: dict) -> str:
         return f"tuned FLC settles in {st:.2f} s from 0.1 rad, cost {doc['cost']:.4g} (best PD {doc['best_pd']['cost']:.4g})" \
             if st is not None else f"tuned FLC cost {doc['cost']:.4g}"
     if step == "lut":
-        return f"{doc['table'][0]}x{doc['table'][1]} table, {doc['bytes']} bytes, max error {100 * doc['max_error']:.3f} % of full scale"
+        return f"{doc['shape'][0]}x{doc['shape'][1]} table, {doc['bytes']} bytes, max error {100 * doc['max_error']:.3f} % of full scale"
     if step == "firmware":
         b = doc.get("build", {})
         v = doc.get("verify", {})
