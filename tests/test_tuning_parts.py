@@ -147,9 +147,11 @@ def test_flc_space_points_are_valid_controllers(name):
         assert np.all(np.diff(t, axis=0) >= 0) and np.all(np.diff(t, axis=1) >= 0)
         assert np.array_equal(t, -t[::-1, ::-1])
     if name != "paper":
-        # The start point reproduces the start controller's FIS and gains.
+        # The start point reproduces the start controller's FIS (peaks on a 1/16384 grid) and gains.
         d0 = sp.describe(sp.x0())
-        assert d0.fis.to_dict() == preset(name).fis.to_dict()
+        for a, b in zip(d0.fis.inputs, preset(name).fis.inputs):
+            np.testing.assert_allclose([s.center for s in a.sets], [s.center for s in b.sets], atol=1e-4)
+        assert d0.fis.rule_table().tolist() == preset(name).fis.rule_table().tolist()
         assert d0.Kp == pytest.approx(preset(name).Kp) and d0.speed.Kv == pytest.approx(preset(name).speed.Kv)
 
 

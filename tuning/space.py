@@ -411,9 +411,16 @@ class FlcSpace(SearchSpace):
         return out
 
 
+#: Peaks are rounded to multiples of ``hi / _PEAK_GRID``: the table compiler's axis scale then puts
+#: every vertex on an integer axis LSB, and a Sugeno FLC compiles to its exact table.
+_PEAK_GRID = 16384
+
+
 def _partition(var, pos_peaks: np.ndarray):
     n = len(var.sets)
-    full = np.concatenate([-pos_peaks[::-1], [0.0], pos_peaks]) * var.hi
+    q = np.round(np.asarray(pos_peaks) * _PEAK_GRID)
+    q = np.cumsum(np.maximum(np.diff(np.concatenate([[0.0], q])), 1.0))   # strictly increasing, > 0
+    full = np.concatenate([-q[::-1], [0.0], q]) / _PEAK_GRID * var.hi
     names = tuple(s.name for s in var.sets) if len(var.sets) == n else SET_NAMES[n]
     return partition_from_peaks(var.name, full, (var.lo, var.hi), names)
 
