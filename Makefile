@@ -50,7 +50,10 @@ test: venv system-deps node-deps
 test-fast: venv
 	$(VENV)/bin/pytest -q -m "not slow and not hardware"
 
+# pyfuzzylite is a benchmark-only peer of bench_fuzzy.py; --no-deps keeps it
+# from downgrading numpy.
 bench: venv
+	@$(PIP) install --quiet --no-deps pyfuzzylite
 	@for b in benchmarks/bench_*.py; do echo "== $$b"; $(PY) $$b || exit 1; done
 
 clean:
