@@ -58,7 +58,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--duration", type=float, default=30.0, metavar="S", help="length of the run [s] (default 30)")
     parser.add_argument("--seed", type=int, default=0, help="seed of sensor noise, gyro bias and offsets (default 0)")
     parser.add_argument("--rate", type=float, default=200.0, metavar="HZ", help="control loop rate (default 200)")
-    parser.add_argument("--substeps", type=int, default=2, help="RK4 steps per control tick (default 2)")
+    parser.add_argument("--substeps", type=int, default=1, help="RK4 steps per control tick (default 1)")
     parser.add_argument("--band", type=float, default=0.01, metavar="RAD", help="settling band [rad] (default 0.01)")
     parser.add_argument("--noiseless", action="store_true", help="ideal sensors: no noise, bias or offset")
     parser.add_argument("--json", action="store_true", help="print one JSON document")

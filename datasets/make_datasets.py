@@ -120,7 +120,9 @@ def simulate_dataset(spec: DatasetSpec):
                         added_mass_height=spec.added_mass_height, push_omega=spec.push_omega,
                         push_time=spec.push_time)
     controller = PDWheel()
-    sim = Simulator(base, controller, scenario=scenario, sensors=sensors, rate=spec.rate, full_raw=True,
+    # The bundled files were made with 2 RK4 substeps per tick; pinned so they
+    # regenerate byte for byte whatever the simulator's default.
+    sim = Simulator(base, controller, scenario=scenario, sensors=sensors, rate=spec.rate, full_raw=True, substeps=2,
                     running=False)
     sim.reset()
     sim.start()

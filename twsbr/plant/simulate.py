@@ -21,7 +21,7 @@ lockstep, vectorized over the batch ``B``. One control tick (period
    the motor torque ``Ku * sign(u) max(|u| - dead, 0)``;
 5. the torque is held (zero-order hold) while the continuous plant is
    integrated from ``t_k`` to ``t_{k+1}`` with ``substeps`` classical RK4
-   steps (default 2 per 5 ms tick).
+   steps (default 1 per 5 ms tick; see docs/model.md for the accuracy).
 
 The firmware-side measurements are::
 
@@ -243,7 +243,7 @@ class Simulator:
 
     def __init__(self, params: RobotParams | Sequence[RobotParams], controller: Controller | None = None, *,
                  scenario: Scenario | Sequence[Scenario] | None = None, sensors: SensorConfig | None = None,
-                 batch: int | None = None, rate: float = 200.0, substeps: int = 2,
+                 batch: int | None = None, rate: float = 200.0, substeps: int = 1,
                  fall_angle: float = FALL_ANGLE, freeze_on_fall: bool = True, full_raw: bool = False,
                  running: bool = True):
         if not (isinstance(rate, (int, float)) and math.isfinite(rate) and rate > 0):
@@ -736,7 +736,7 @@ class Simulator:
 def simulate(params: RobotParams | Sequence[RobotParams], controller: Controller | None, *,
              scenario: Scenario | Sequence[Scenario] | None = None, duration: float | None = None,
              excitation=None, sensors: SensorConfig | None = None, batch: int | None = None,
-             rate: float = 200.0, substeps: int = 2, record_raw: bool = False,
+             rate: float = 200.0, substeps: int = 1, record_raw: bool = False,
              fall_angle: float = FALL_ANGLE, freeze_on_fall: bool = True) -> SimResult:
     """Simulate a batch of closed-loop runs.
 
