@@ -1,13 +1,13 @@
 """Throughput of the closed-loop batch simulator.
 
 Prints simulated 30-second runs per second of the nonlinear plant (RK4 with
-the default 2 substeps per 5 ms tick, Coulomb friction) with the full sensor
+the default 1 substep per 5 ms tick, Coulomb friction) with the full sensor
 models (noise, bias, calibration, complementary filter, encoders) and the PD
 controller, at batch size 1000 (default), by wall-clock time and by process
 CPU time (the machine may be shared: the load average is printed with each
-figure), first run and best of ``--repeat``. Then the same with 1 RK4
-substep per tick (an accuracy class of its own, see docs/model.md,
-"Simulator numerics"), and for comparison the same runs one at a time (the
+figure), first run and best of ``--repeat``. Then the same with 2 RK4
+substeps per tick (the accuracy of both is in docs/model.md, "Simulator
+numerics"), and for comparison the same runs one at a time (the
 named peer: an unbatched loop over robots in the same process).
 
 The first run in a fresh process also pays the first touch of the ~440 MB
@@ -39,7 +39,7 @@ def _robots(n: int, seed: int = 0) -> list[RobotParams]:
                          Ku=base.Ku * rng.uniform(0.8, 1.2)) for _ in range(n)]
 
 
-def run(batch: int, duration: float, substeps: int = 2) -> tuple[float, float, float]:
+def run(batch: int, duration: float, substeps: int = 1) -> tuple[float, float, float]:
     """One batch: (wall [s], process CPU [s], 1-min load average at the start)."""
     robots = _robots(batch)
     scen = [Scenario(tilt=0.05, seed=i) for i in range(batch)]
@@ -78,13 +78,13 @@ def main() -> None:
     ap.add_argument("--peer-runs", type=int, default=3, help="unbatched runs timed for the comparison")
     args = ap.parse_args()
     b, d = args.batch, args.duration
-    rate2 = report("default (RK4, 2 substeps/tick)", b, d, [run(b, d, 2) for _ in range(args.repeat)])
-    report("1 RK4 substep/tick", b, d, [run(b, d, 1) for _ in range(args.repeat)])
-    peer = [run(1, d, 2) for _ in range(args.peer_runs)]
+    rate1 = report("default (RK4, 1 substep/tick)", b, d, [run(b, d, 1) for _ in range(args.repeat)])
+    report("2 RK4 substeps/tick", b, d, [run(b, d, 2) for _ in range(args.repeat)])
+    peer = [run(1, d, 1) for _ in range(args.peer_runs)]
     peer_wall = sum(r[0] for r in peer) / len(peer)
     peer_rate = _rate(1, d, peer_wall)
     print(f"peer (same runs one at a time, batch 1, default): {peer_rate:.2f} runs/s wall; "
-          f"batched default is {rate2 / peer_rate:.0f}x")
+          f"batched default is {rate1 / peer_rate:.0f}x")
 
 
 if __name__ == "__main__":
