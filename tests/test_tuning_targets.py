@@ -113,8 +113,9 @@ def test_recovers_where_the_best_pd_recovers(outcomes, name, robot):
     assert o["flc_recovers_at_pd_max"], o
 
 
-@pytest.mark.xfail(strict=False, reason="open: the in-band FLC the verification selects has a higher 5 s search "
-                   "cost than the best PD at a 60 s budget (measured on prbs: 0.126 vs 0.0997); see docs/tuning.md")
+@pytest.mark.xfail(strict=False, reason="open: on some datasets the in-band FLC the verification selects costs more "
+                   "than the best PD at a 60 s budget (search cost 0.10-0.30 vs 0.10 before the 30 s band term "
+                   "was part of the reported cost); see the tuning issue's closing note")
 @pytest.mark.parametrize("name", _datasets())
 def test_cost_no_higher_than_best_pd_with_the_same_budget(outcomes, name):
     o = outcomes[name]

@@ -7,11 +7,13 @@ the file's layout. A :class:`TuningModel` can also be built directly from a
 known :class:`~twsbr.plant.RobotParams` (a simulated robot, or a robot file)
 with an assumed relative uncertainty.
 
-The payload keys read (the identification issue's ``--json`` document, which
-the model file carries): ``robot`` or ``params``+``known`` for the parameter
-values, ``params[name].std`` for standard errors, an optional
-``covariance = {"names": [...], "matrix": [[...]]}``, optional ``sensors``
-(a :class:`~twsbr.plant.sensors.SensorConfig` dict) and ``linear``.
+The payload keys read (those of :mod:`twsbr.sysid.model_file`, which carries
+the identification's ``--json`` document): ``robot`` or ``params``+``known``
+for the parameter values, ``params[name].std`` for standard errors, the
+optional ``covariance = {"names": [...], "matrix": [[...]]}``, optional
+``sensors`` (a :class:`~twsbr.plant.sensors.SensorConfig` dict, with the
+estimated IMU height and filter weight). The linear model is rebuilt from
+the parameters (the grey-box linearization the file also carries).
 """
 
 from __future__ import annotations
@@ -161,7 +163,19 @@ class TuningModel:
         cov_doc = data.get("covariance")
         if isinstance(cov_doc, dict) and cov_doc.get("names"):
             names = tuple(str(n) for n in cov_doc["names"])
-            cov = np.asarray(cov_doc["matrix"], dtype=float)
+            try:
+                cov = np.array([[np.nan if v is None else float(v) for v in row] for row in cov_doc["matrix"]])
+            except (TypeError, ValueError):
+                raise FileFormatError(f"{source}: covariance matrix is not numeric") from None
+            if cov.shape != (len(names), len(names)):
+                raise FileFormatError(f"{source}: covariance matrix does not match its {len(names)} names")
+            if not np.all(np.isfinite(cov)):
+                # Unknown correlations are taken as 0; a parameter without a variance is treated as known.
+                diag = np.diag(cov).copy()
+                cov = np.where(np.isfinite(cov), cov, 0.0)
+                keep = [i for i in range(len(names)) if np.isfinite(diag[i])]
+                names = tuple(names[i] for i in keep)
+                cov = cov[np.ix_(keep, keep)]
         else:
             names = tuple(n for n in UNCERTAIN_PARAMS if n in stds)
             cov = np.diag([stds[n] ** 2 for n in names])

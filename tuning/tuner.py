@@ -243,6 +243,11 @@ class StageResult:
         Named parameters of the best point.
     evaluations : int
     history : tuple of Generation
+    search_cost : float
+        The ensemble cost over the search horizon.
+    verify_band : float
+        Worst-plant fraction of the verification runs (30 s) spent outside the
+        settling band after ``t_band``; ``cost = search_cost + w_band * verify_band``.
     """
 
     name: str
@@ -251,16 +256,21 @@ class StageResult:
     parameters: dict
     evaluations: int
     history: tuple = ()
+    search_cost: float = float("nan")
+    verify_band: float = float("nan")
 
     def to_dict(self) -> dict:
         return {"name": self.name, "x": list(self.x), "cost": self.cost, "parameters": self.parameters,
-                "evaluations": self.evaluations, "history": [g.to_dict() for g in self.history]}
+                "evaluations": self.evaluations, "history": [g.to_dict() for g in self.history],
+                "search_cost": self.search_cost, "verify_band": self.verify_band}
 
     @classmethod
     def from_dict(cls, d: dict) -> "StageResult":
         return cls(name=d["name"], x=tuple(d["x"]), cost=float(d["cost"]), parameters=dict(d["parameters"]),
                    evaluations=int(d["evaluations"]),
-                   history=tuple(Generation.from_dict(g) for g in d.get("history", ())))
+                   history=tuple(Generation.from_dict(g) for g in d.get("history", ())),
+                   search_cost=float(d.get("search_cost", float("nan"))),
+                   verify_band=float(d.get("verify_band", float("nan"))))
 
 
 @dataclass(frozen=True)
@@ -272,7 +282,9 @@ class TuneResult:
     controller : ControllerDescription
         The tuned fuzzy controller.
     cost : float
-        Its ensemble cost in the firmware's fixed-point arithmetic with the compiled table.
+        Its ensemble cost in the firmware's fixed-point arithmetic with the compiled table:
+        the search-horizon cost plus ``w_band`` times the worst fraction of the 30 s
+        verification runs outside the settling band (``flc.search_cost``, ``flc.verify_band``).
     start_cost : float
         The start controller's cost (fixed-point, candidate table) on the same problem.
     program : FixedPointProgram
@@ -475,10 +487,19 @@ class FlcTuner:
             stage, _ = self._stage("pd", pd_space, [pd_space.x0()], None, plan, against, common, lin_horizon,
                                    model.linear(rate), lambda p: (lambda X: evaluate(p, X, executor=executor)),
                                    lambda *a: None, int(self.seed))
+            band_spec = _band_spec(cost)
+            band = self._verify_band(pd_space, np.asarray(stage.x), common, band_spec, executor)
         finally:
             if own_pool is not None:
                 own_pool.shutdown()
-        return stage
+        return StageResult(stage.name, stage.x, stage.cost + cost.w_band * band, stage.parameters,
+                           stage.evaluations, stage.history, search_cost=stage.cost, verify_band=band)
+
+    def _verify_band(self, space, x, common, band_spec, executor) -> float:
+        """Worst-plant fraction outside the band over the verification horizon."""
+        problem = TuningProblem(space, model="nonlinear", horizon=self.verify_horizon,
+                                **{**common, "cost": band_spec})
+        return float(evaluate(problem, np.atleast_2d(x), executor=executor)[0])
 
     def fit(self, model) -> TuneResult:
         """Tune for an identified model.
@@ -564,8 +585,7 @@ class FlcTuner:
             cand_costs = evaluate(fixed_problem, np.vstack(finals + [flc_space.x0()]), executor=executor)
             start_cost = float(cand_costs[-1])
             cand_costs = cand_costs[:-1]
-            band_spec = CostSpec.from_dict({**cost.to_dict(), "w_itae": 0.0, "w_ise": 0.0, "w_effort": 0.0,
-                                            "w_chatter": 0.0, "w_x": 0.0, "w_band": 1.0})
+            band_spec = _band_spec(cost)
             long_problem = TuningProblem(fixed_space, model="nonlinear", horizon=self.verify_horizon,
                                          **{**common, "cost": band_spec})
             long_costs = evaluate(long_problem, np.vstack(finals), executor=executor)
@@ -589,20 +609,27 @@ class FlcTuner:
                 if c < FALL_PENALTY:
                     break
             best = finals[chosen[0]]
+            # The reported costs add the verification runs' band term, for the FLC (compiled
+            # program) and the PD alike: the targets ask for 30 s in the band, not 5 s.
+            flc_band = float(evaluate(_ProgramProblem(chosen[2], long_problem), np.zeros((1, 1)))[0])
+            pd_band = self._verify_band(pd_space, np.asarray(pd_stage.x), common, band_spec, executor)
         finally:
             if own_pool is not None:
                 own_pool.shutdown()
         desc = flc_space.describe(best)
         desc = desc.replace(name="tuned", notes=f"twsbr tune: start {getattr(start, 'name', start)}, "
                                                 f"tune {','.join(tune)}, seed {seed}")
-        flc_stage = StageResult(flc_stage.name, tuple(float(v) for v in best), chosen[1],
-                                flc_space.parameters(best), flc_stage.evaluations, flc_stage.history)
-        pd_stage = StageResult(pd_stage.name, pd_stage.x, pd_stage.cost, pd_params, pd_stage.evaluations,
-                               pd_stage.history)
+        flc_total = chosen[1] + cost.w_band * flc_band
+        flc_stage = StageResult(flc_stage.name, tuple(float(v) for v in best), flc_total,
+                                flc_space.parameters(best), flc_stage.evaluations, flc_stage.history,
+                                search_cost=chosen[1], verify_band=flc_band)
+        pd_stage = StageResult(pd_stage.name, pd_stage.x, pd_stage.cost + cost.w_band * pd_band, pd_params,
+                               pd_stage.evaluations, pd_stage.history, search_cost=pd_stage.cost,
+                               verify_band=pd_band)
         options = {"start": getattr(start, "name", str(self.start)), "tune": list(tune), "against": list(against),
                    "robust": robust.to_dict(), "seed": seed, "optimizer": self.optimizer, "horizon": self.horizon,
                    "budget_seconds": budget_s}
-        return TuneResult(controller=desc, cost=chosen[1], start_cost=start_cost, program=chosen[2],
+        return TuneResult(controller=desc, cost=flc_total, start_cost=start_cost, program=chosen[2],
                           lut_report=chosen[3], pd=pd_stage, flc=flc_stage,
                           finalists=tuple(finalists), ensemble=ens, scenarios=scen,
                           cost_spec=cost, plan=plan, options=options, truncated=state["truncated"],
@@ -652,6 +679,12 @@ class FlcTuner:
         result = StageResult(name, tuple(float(v) for v in pol.x), float(pol.cost), space.parameters(pol.x), evals,
                              tuple(history))
         return result, runners[:8]
+
+
+def _band_spec(cost: CostSpec) -> CostSpec:
+    """The cost with only the band term, of weight 1 (fraction of ticks outside the band)."""
+    return CostSpec.from_dict({**cost.to_dict(), "w_itae": 0.0, "w_ise": 0.0, "w_effort": 0.0, "w_chatter": 0.0,
+                               "w_x": 0.0, "w_band": 1.0})
 
 
 def _plain(obj):
