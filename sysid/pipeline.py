@@ -434,7 +434,7 @@ def identify(logs, *, known: RobotParams | None = None, sensors: SensorConfig | 
         say("identify: validation (k-step-ahead predictions, residuals)")
         t0 = time.perf_counter()
         nval = sum(o.n for o in vobs)
-        stride = max(1, nval // 2000)
+        stride = max(1, nval // 1000)
         groups: dict = {}
         for o in vobs:
             groups.setdefault(o.log, []).append(o)
