@@ -35,7 +35,7 @@ class BuildResult:
     ram : int
         Static RAM, ``.data + .bss`` [bytes] (the stack and heap come on top).
     method : str
-        ``make`` (plain avr-gcc) or ``arduino-mk``.
+        ``make`` (plain avr-gcc), ``arduino-mk`` or ``arduino-builder``.
     """
 
     elf: str
@@ -83,8 +83,9 @@ def build_sketch(folder, *, method: str = "make", jobs: int = 2) -> BuildResult:
     ----------
     folder : path-like
         ``DIR/<name>`` as written by :func:`twsbr.firmware.generate.write_sketch`.
-    method : {"make", "arduino-mk"}
-        The plain avr-gcc ``Makefile`` or ``Makefile.arduino`` (Debian's arduino-mk).
+    method : {"make", "arduino-mk", "arduino-builder"}
+        The plain avr-gcc ``Makefile``, ``Makefile.arduino`` (Debian's arduino-mk), or the
+        Arduino IDE's build engine ``arduino-builder`` on the sketch folder as it is.
     """
     find_toolchain(need_simavr=False)
     folder = Path(folder)
@@ -99,6 +100,18 @@ def build_sketch(folder, *, method: str = "make", jobs: int = 2) -> BuildResult:
         elfs = sorted((folder / "build-arduino").glob("*.elf"))
         elf = elfs[0] if elfs else folder / "build-arduino" / f"{name}.elf"
         hexf = elf.with_suffix(".hex")
+    elif method == "arduino-builder":
+        tc = find_toolchain(need_simavr=False, need_builder=True)
+        bp = folder / "build-ide"
+        bp.mkdir(exist_ok=True)
+        # the Arduino IDE's own build engine (prototypes, core, Wire), board uno; Debian's core needs DECIMAL_DIG
+        flag = "-DDECIMAL_DIG=__DECIMAL_DIG__"
+        _run(["arduino-builder", "-compile", "-hardware", f"{tc.arduino_dir}/hardware",
+              "-tools", f"{tc.arduino_dir}/hardware/tools/avr", "-fqbn", "arduino:avr:uno", "-build-path", str(bp),
+              "-prefs", f"compiler.cpp.extra_flags={flag}", "-prefs", f"compiler.c.extra_flags={flag}",
+              str(folder / f"{name}.ino")], folder, f"arduino-builder build of {name}")
+        elf = bp / f"{name}.ino.elf"
+        hexf = bp / f"{name}.ino.hex"
     else:
         raise ValueError(f"unknown build method {method!r}")
     if not elf.is_file():

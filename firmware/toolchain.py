@@ -2,8 +2,8 @@
 
 Everything the firmware commands and tests run is a Debian package:
 ``gcc-avr``, ``avr-libc``, ``binutils-avr`` (compile and size the sketch),
-``arduino-core-avr`` and ``arduino-mk`` (the Arduino build of the same
-sketch), ``simavr`` and ``libsimavr-dev`` with ``libelf-dev`` and
+``arduino-core-avr``, ``arduino-mk`` and ``arduino-builder`` (the Arduino
+builds of the same sketch), ``simavr`` and ``libsimavr-dev`` with ``libelf-dev`` and
 ``pkg-config`` (the harness), ``make`` and a host C compiler. A missing piece
 raises :class:`~twsbr.errors.ToolchainError` whose message is the one
 ``apt-get install`` command that fixes it (``firmware/setup_toolchain.sh`` in
@@ -30,6 +30,7 @@ APT_PACKAGES = (
     "libsimavr-dev",
     "arduino-core-avr",
     "arduino-mk",
+    "arduino-builder",
     "libelf-dev",
     "pkg-config",
     "make",
@@ -85,7 +86,7 @@ def _which(name: str) -> str | None:
     return shutil.which(name)
 
 
-def find_toolchain(*, need_arduino: bool = True, need_simavr: bool = True) -> Toolchain:
+def find_toolchain(*, need_arduino: bool = True, need_simavr: bool = True, need_builder: bool = False) -> Toolchain:
     """Locate the toolchain, or raise with the command that installs what is missing.
 
     Parameters
@@ -94,6 +95,8 @@ def find_toolchain(*, need_arduino: bool = True, need_simavr: bool = True) -> To
         Require Debian's Arduino core and arduino-mk (for building the sketch).
     need_simavr : bool
         Require simavr's library and headers (for the harness).
+    need_builder : bool
+        Require ``arduino-builder`` (the Arduino IDE's build engine).
 
     Raises
     ------
@@ -125,6 +128,8 @@ def find_toolchain(*, need_arduino: bool = True, need_simavr: bool = True) -> To
             missing.append("arduino-core-avr")
         if not Path(arduino_mk).is_file():
             missing.append("arduino-mk")
+    if need_builder and not _which("arduino-builder"):
+        missing.append("arduino-builder")
     simavr_include = "/usr/include/simavr"
     if need_simavr:
         if not Path(simavr_include, "sim_avr.h").is_file():

@@ -73,6 +73,10 @@ def test_builds_avr_gcc_and_arduino_mk_within_limits(toolchain, paper_sketch):
     assert abs(res2.flash - res.flash) < 2048
     assert elf_size(res.elf) == (res.flash, res.ram)
     assert res.hex.endswith(".hex")
+    # and the Arduino IDE's build engine on the folder as it is (prototypes, core, Wire; no extra library)
+    res3 = build_sketch(paper_sketch, method="arduino-builder")
+    print(f"arduino-builder (IDE engine): flash {res3.flash} B, static RAM {res3.ram} B")
+    assert res3.flash <= FLASH_LIMIT and res3.ram <= RAM_LIMIT
 
 
 @pytest.mark.parametrize("spec", ["prbs:amp=40,hold=4,seed=1,order=10", "multisine:amp=40,fmin=0.1,fmax=15,period=10",
