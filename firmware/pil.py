@@ -158,7 +158,7 @@ def _pick_up(sim: Simulator) -> None:
 
 def run_pil(elf, cfg, *, params: RobotParams | None = None, scenario: Scenario | None = None,
             sensors: SensorConfig | None = None, duration: float = 10.0, faults=(), hold=(),
-            start: bool = True, serial_port: int | None = None, freeze_on_fall: bool = True,
+            start: bool = True, serial_port: int | None = None, wait_host: float = 10.0, freeze_on_fall: bool = True,
             fall_angle: float = math.pi / 2, seed: int = 0, harness_exe=None) -> PilResult:
     """Run the sketch in the loop for ``duration`` seconds after its calibration.
 
@@ -185,6 +185,10 @@ def run_pil(elf, cfg, *, params: RobotParams | None = None, scenario: Scenario |
         File descriptor of a pty master: the UART bytes go there and host
         bytes read from it go to the chip (so the host logger can run on the
         slave side); without it, START is injected directly.
+    wait_host : float
+        With ``serial_port``: before letting go of the robot, wait up to this
+        long (wall clock) for the host's first bytes (its START), so that a
+        slow host does not miss the run.
     freeze_on_fall, fall_angle :
         Passed to the simulator (default: keep simulating past 45 deg so the
         firmware's cut-off can be observed).
@@ -208,6 +212,7 @@ def run_pil(elf, cfg, *, params: RobotParams | None = None, scenario: Scenario |
     enc0 = int(meas0.enc[0])
     out_t, out_state, out_pwm, out_stby, out_tick, out_ctrl, inputs = [], [], [], [], [], [], []
     fault_mode = FAULT_NONE
+    heard_host = False
     with Harness(elf, pins=cfg.harness_pins, exe=harness_exe) as h:
         theta0 = float(sim.state[0][1])
         acc, gyro = _held_reading(sim, theta0, rng, sensors, params)
@@ -226,6 +231,8 @@ def run_pil(elf, cfg, *, params: RobotParams | None = None, scenario: Scenario |
             uart += reply.uart
             frames.extend(deframer.feed(reply.uart))
             if serial_port is not None:
+                if k == -1 and not heard_host:
+                    select.select([serial_port], [], [], wait_host)
                 view = memoryview(reply.uart)
                 while view:
                     try:
@@ -236,6 +243,7 @@ def run_pil(elf, cfg, *, params: RobotParams | None = None, scenario: Scenario |
                     host = os.read(serial_port, 4096)
                 except BlockingIOError:
                     host = b""
+                heard_host = heard_host or bool(host)
                 h.uart_send(host)
             if reply.reason != "tick":
                 raise ToolchainError(f"firmware stopped ticking ({reply.reason} at cycle {reply.cycle})")
