@@ -158,3 +158,21 @@ def test_summary_json_keys_model_file_and_report(pd_case, tmp_path):
         status = image_status(html_path)
         assert status["images"] and all(i["ok"] for i in status["images"]), status
         assert not status.get("external")
+
+
+@pytest.mark.slow
+def test_firmware_columns_only_and_several_logs():
+    """No raw IMU/encoder columns: the firmware's tilt is used through its filter; two logs of one robot
+    get their own gyro bias and accelerometer offset."""
+    rng = np.random.default_rng(13)
+    truth = draw_params(rng)
+    logs = simulate_logs([truth, truth], kind="prbs", controller="pd", seed=600, truth=False)
+    canon = logs[0][["t", "u", "r", "theta", "omega", "x", "v"]]
+    res = identify(canon, known=_known(truth), config=IdentifyConfig(blackbox=False))
+    assert set(res.greybox.sigma) == {"gyro", "cf", "enc"}
+    assert abs(res.nuisance["filter_weight"].value - 0.98) < 0.002
+    print(_check_targets(res, truth), res.fit)
+    assert res.fit["theta_k10"] >= 90.0
+    both = identify(logs, known=_known(truth), config=IdentifyConfig(blackbox=False, validation=False))
+    assert {"gyro_bias#0", "gyro_bias#1", "accel_offset#0", "accel_offset#1"} <= set(both.nuisance)
+    print(_check_targets(both, truth))
