@@ -16,7 +16,6 @@ import argparse
 import sys
 
 from twsbr.cli.common import emit_json
-from twsbr.errors import ParameterError
 
 __all__ = ["HELP", "add_arguments", "run"]
 
@@ -50,8 +49,9 @@ def run(args: argparse.Namespace) -> int:
     from twsbr.firmware.build import FLASH_LIMIT, RAM_LIMIT
     from twsbr.firmware.pipeline import make_firmware
 
-    if bool(args.controller) == bool(args.excite):
-        raise ParameterError("give either a CONTROLLER file or --excite SPEC (not both)")
+    if bool(args.controller) == bool(args.excite):  # a usage error: exit 2, like argparse's
+        print("twsbr firmware: error: give either a CONTROLLER file or --excite SPEC (one of them)", file=sys.stderr)
+        return 2
     doc = make_firmware(args.controller, args.output, excite=args.excite, robot=args.robot, name=args.name,
                         build=args.build, arduino=args.arduino, verify=args.verify, duration=args.duration,
                         max_error=args.max_error, budget=args.budget, grid=args.grid)

@@ -162,7 +162,7 @@ def test_cli_refuses_other_files(tmp_path):
     write_json(model, "twsbr.model", {"params": {}})
     with pytest.raises(FileFormatError, match="controller file"):
         _cli([str(model), "-o", str(tmp_path)])
-    with pytest.raises(ParameterError, match="either"):
-        _cli(["-o", str(tmp_path)])
+    assert _cli(["-o", str(tmp_path)]) == 2
+    assert _cli(["x.json", "--excite", "none", "-o", str(tmp_path)]) == 2
     with pytest.raises(FileFormatError, match="no such file"):
         _cli([str(tmp_path / "missing.json"), "-o", str(tmp_path)])
