@@ -2,13 +2,10 @@
 
 from __future__ import annotations
 
-import argparse
 import json
 from pathlib import Path
 
 import pytest
-
-from twsbr.errors import TwsbrError
 
 REAL = Path("/work/shared/real-logs")
 if not REAL.exists():
@@ -16,16 +13,10 @@ if not REAL.exists():
 
 
 def _run(argv, capsys):
-    """Run the command as the CLI does: parse, run, one-line error on bad input."""
-    from twsbr.cli import identify as cmd
+    """Run ``twsbr identify ...`` through the real entry point; returns (exit code, stdout, stderr)."""
+    from twsbr.cli.main import main
 
-    parser = argparse.ArgumentParser(prog="twsbr identify")
-    cmd.add_arguments(parser)
-    args = parser.parse_args([str(a) for a in argv])
-    try:
-        code = cmd.run(args)
-    except TwsbrError as exc:
-        return 1, "", f"twsbr identify: error: {exc}"
+    code = main(["identify", *[str(a) for a in argv]])
     out = capsys.readouterr()
     return code, out.out, out.err
 
