@@ -2,7 +2,7 @@
 
 The emulated MPU-6050 answers on the TWI bus, fed each tick by the Python
 plant; the motor command is read back from the chip's timers and TB6612FNG
-pins and drives the plant. Each run is >= 10 s of simulated time at 200 Hz.
+pins and drives the plant. The balance, fall and fault runs are 10 s of simulated time at 200 Hz.
 """
 
 from __future__ import annotations
