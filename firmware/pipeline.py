@@ -6,12 +6,14 @@ summary that ``twsbr firmware --json`` prints.
 
 from __future__ import annotations
 
+import json
 import re
 from pathlib import Path
 from typing import Any
 
-from twsbr.cli.common import progress
+from twsbr.cli.common import progress, to_jsonable
 from twsbr.errors import ParameterError
+from twsbr.files import atomic_write_text
 
 __all__ = ["make_firmware", "default_name"]
 
@@ -58,7 +60,9 @@ def make_firmware(controller=None, out_dir=".", *, excite: str | None = None, ro
     -------
     dict
         ``sketch``, ``ino``, ``name``, ``core``, ``config``, ``source``, ``files``, and
-        ``build`` / ``build_arduino`` / ``verify`` when run.
+        ``build`` / ``build_arduino`` / ``verify`` when run. With a build, the same document
+        is written to ``<sketch>/build.json``; with ``verify``, ``<sketch>/pil.csv`` holds
+        ``t, theta_pil, theta_python, pwm_pil, pwm_python`` for plots.
     """
     from twsbr.firmware.core import BaselineCore
     from twsbr.firmware.generate import firmware_config, write_sketch
@@ -120,7 +124,14 @@ def make_firmware(controller=None, out_dir=".", *, excite: str | None = None, ro
         pil = run_pil(res.elf, cfg, params=plant, sensors=sensors, duration=duration)
         ref = python_reference(core, cfg, params=plant, sensors=sensors, duration=duration, excitation=pil.r)
         doc["verify"] = compare(pil, ref)
+        n = min(len(pil.t), ref.states.shape[1])
+        rows = ["t,theta_pil,theta_python,pwm_pil,pwm_python"]
+        rows += [f"{pil.t[k]:.3f},{pil.theta[k]:.6f},{ref.states[0, k, 1]:.6f},{int(pil.pwm[k])},{int(ref.u[0, k])}"
+                 for k in range(n)]
+        atomic_write_text(folder / "pil.csv", "\n".join(rows) + "\n")
+        doc["verify"]["csv"] = str(folder / "pil.csv")
         if trajectory:
             doc["verify"]["trajectory"] = {"t": pil.t.tolist(), "theta_pil": pil.theta.tolist(),
                                                "theta_sim": ref.states[0, :len(pil.t), 1].tolist()}
+    atomic_write_text(folder / "build.json", json.dumps(to_jsonable(doc), indent=1) + "\n")
     return doc
