@@ -32,6 +32,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--holdout", type=float, default=0.2, metavar="FRAC",
                         help="fraction held out for validation when no --validate is given (default 0.2)")
     parser.add_argument("--no-blackbox", action="store_true", help="skip the black-box linear model")
+    parser.add_argument("--substeps", type=int, default=2, metavar="N",
+                        help="RK4 steps per control tick of the model's predictions (default 2; for a simulated log "
+                             "use the simulator's: 2 for the bundled datasets, 1 for `twsbr simulate`'s default)")
     parser.add_argument("--json", action="store_true", help="print one JSON document with the results")
 
 
@@ -118,10 +121,12 @@ def run(args) -> int:
 
     if not 0.0 <= args.holdout < 0.9:
         raise ParameterError(f"--holdout must be in [0, 0.9), got {args.holdout}")
+    if not 1 <= args.substeps <= 16:
+        raise ParameterError(f"--substeps must be between 1 and 16, got {args.substeps}")
     known, sensors, fixed, imu_known = known_params(args)
     logs = _load(args.logs, args)
     vlogs = _load(args.validate, args) if args.validate else None
-    config = IdentifyConfig(fixed=fixed, holdout=args.holdout, blackbox=not args.no_blackbox)
+    config = IdentifyConfig(fixed=fixed, holdout=args.holdout, blackbox=not args.no_blackbox, substeps=args.substeps)
     say = (lambda m: None) if args.json else progress
     result = identify(logs, known=known, sensors=sensors, imu_height_known=imu_known, validate=vlogs,
                       config=config, names=[Path(p).name for p in args.logs], progress=say)

@@ -308,6 +308,8 @@ class GreyBoxResult:
         Wall time of the fit [s].
     setup : SensorSetup
         Sensor settings with the estimated nuisance values filled in.
+    substeps : int
+        RK4 steps per tick the model was integrated with.
     residuals : dict of ndarray (S, L)
         Final unweighted residuals (masked samples are NaN); not serialized.
     """
@@ -324,6 +326,7 @@ class GreyBoxResult:
     cost: float
     seconds: float
     setup: SensorSetup
+    substeps: int = 2
     residuals: dict = field(default_factory=dict, repr=False, compare=False)
 
     @property
@@ -363,6 +366,7 @@ class GreyBoxResult:
             "cost": self.cost,
             "seconds": self.seconds,
             "setup": self.setup.to_dict(),
+            "substeps": self.substeps,
         }
 
     @classmethod
@@ -372,7 +376,8 @@ class GreyBoxResult:
                    fixed=dict(d.get("fixed", {})), covariance=CovarianceResult.from_dict(d["covariance"]),
                    sigma=dict(d["sigma"]), window=float(d["window"]), windows=int(d["windows"]),
                    iterations=int(d["iterations"]), converged=bool(d["converged"]), cost=float(d["cost"]),
-                   seconds=float(d["seconds"]), setup=SensorSetup.from_dict(d["setup"]))
+                   seconds=float(d["seconds"]), setup=SensorSetup.from_dict(d["setup"]),
+                   substeps=int(d.get("substeps", 2)))
 
 
 class GreyBoxEstimator:
@@ -750,7 +755,8 @@ class GreyBoxEstimator:
                             filter_weight_guess=self.setup.filter_weight_guess, accel_lag=self.setup.accel_lag)
         return GreyBoxResult(params=params, estimates=est, fixed=fixed, covariance=cov, sigma=sigma,
                              window=L * dt, windows=S, iterations=iters, converged=converged, cost=cost,
-                             seconds=time.perf_counter() - t_start, setup=setup, residuals=resid)
+                             seconds=time.perf_counter() - t_start, setup=setup, substeps=self.substeps,
+                             residuals=resid)
 
 
 def refit_nuisance(result: GreyBoxResult, obs_list, *, max_iter: int = 10) -> dict:
@@ -768,7 +774,7 @@ def refit_nuisance(result: GreyBoxResult, obs_list, *, max_iter: int = 10) -> di
     params = result.params
     nus = result.nuisance_for(0)
     obs_list = [Observations(**{**o.__dict__, "log": 0}) for o in obs_list]
-    est = GreyBoxEstimator(params, setup=result.setup, fixed=PHYSICAL, window=result.window, substeps=2,
+    est = GreyBoxEstimator(params, setup=result.setup, fixed=PHYSICAL, window=result.window, substeps=result.substeps,
                            inflate={c: 1.0 for c in result.sigma})
     chans = obs_list[0].channels
     names = ["gyro_bias"] + (["accel_offset"] if ("accel" in chans or "cf" in chans) else [])
@@ -787,7 +793,7 @@ def refit_nuisance(result: GreyBoxResult, obs_list, *, max_iter: int = 10) -> di
                   for i, s in win.start])
     theta = np.array([base[n] for n in names])
     wts = {c: 1.0 / max(sd, 1e-12) for c, sd in result.sigma.items() if c in chans}
-    est._sub = 2
+    est._sub = result.substeps
     theta, z, _, _, _ = est._lm(win, names, theta, z, base, wts, max_iter=3, fit_params=False)
     theta, z, _, _, _ = est._lm(win, names, theta, z, base, wts, max_iter=max_iter, adapt=True)
     return dict(zip(names, theta.tolist()))

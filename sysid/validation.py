@@ -206,8 +206,8 @@ def greybox_kstep(result: GreyBoxResult, obs_list, known: RobotParams, *, horizo
               "imu_height": nus.get("imu_height", result.setup.imu_height or result.setup.imu_height_guess),
               "filter_weight": nus.get("filter_weight", result.setup.filter_weight or
                                        result.setup.filter_weight_guess)})
-    est = GreyBoxEstimator(params, setup=result.setup, substeps=2)
-    est._sub = 2
+    est = GreyBoxEstimator(params, setup=result.setup, substeps=result.substeps)
+    est._sub = result.substeps
     wts = {c: 1.0 / max(s, 1e-12) for c, s in result.sigma.items()}
     H = int(history)
     K = int(horizon)
@@ -243,7 +243,7 @@ def greybox_kstep(result: GreyBoxResult, obs_list, known: RobotParams, *, horizo
                                 accel_offset=P["accel_offset"], filter_weight=P["filter_weight"])
         z = np.column_stack([st["x"][start], st["theta"][start], st["v"][start], st["omega"][start]])
         _, z, _, _, _ = est._lm(win, [], np.zeros(0), z, P, dict(wts), max_iter=5, fit_params=False)
-        out, traj = simulate_windows(win, P, z[:, None, :], params, accel_lag=result.setup.accel_lag, substeps=2,
+        out, traj = simulate_windows(win, P, z[:, None, :], params, accel_lag=result.setup.accel_lag, substeps=result.substeps,
                                      states=True)
         sl = slice(H - 1, H + K)
         p_ch = {c: out[c][:, 0, sl] for c in chans}
@@ -352,8 +352,8 @@ def greybox_residuals(result: GreyBoxResult, obs_list, known: RobotParams, *, nu
     dt = obs_list[0].dt
     L = max(int(round(result.window / dt)), 8)
     win = make_windows(obs_list, L)
-    est = GreyBoxEstimator(params, setup=result.setup, substeps=2)
-    est._sub = 2
+    est = GreyBoxEstimator(params, setup=result.setup, substeps=result.substeps)
+    est._sub = result.substeps
     z = np.empty((win.U.shape[0], 4))
     states = [reconstruct_states(o, params, imu_height=P["imu_height"], gyro_bias=P["gyro_bias"],
                                  accel_offset=P["accel_offset"], filter_weight=P["filter_weight"]) for o in obs_list]
@@ -362,7 +362,7 @@ def greybox_residuals(result: GreyBoxResult, obs_list, known: RobotParams, *, nu
         z[k] = (st["x"][s], st["theta"][s], st["v"][s], st["omega"][s])
     wts = {c: 1.0 / max(s, 1e-12) for c, s in result.sigma.items()}
     _, z, _, _, _ = est._lm(win, [], np.zeros(0), z, P, wts, max_iter=6, fit_params=False)
-    pred = simulate_windows(win, P, z[:, None, :], params, accel_lag=result.setup.accel_lag, substeps=2)
+    pred = simulate_windows(win, P, z[:, None, :], params, accel_lag=result.setup.accel_lag, substeps=result.substeps)
     res = {c: [np.where(win.M[c][k] > 0, win.Y[c][k] - pred[c][k, 0], np.nan) for k in range(win.U.shape[0])]
            for c in win.channels}
     us, rs = [], []

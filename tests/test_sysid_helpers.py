@@ -16,7 +16,7 @@ from twsbr.plant.baselines import LQR, PDWheel
 from twsbr.plant.scenario import Scenario
 from twsbr.plant.simulate import simulate
 
-__all__ = ["TRUTH_NAMES", "draw_params", "excitation", "simulate_logs"]
+__all__ = ["SUBSTEPS", "TRUTH_NAMES", "draw_params", "excitation", "simulate_logs"]
 
 #: The parameters identification estimates.
 TRUTH_NAMES = ("l", "Jc", "Ku", "mu0", "mu1", "dead", "coulomb")
@@ -44,8 +44,13 @@ def excitation(kind: str, n: int, *, rate: float = 200.0, amp: int = 40, seed: i
     raise ValueError(kind)
 
 
+#: RK4 steps per tick of the simulated "truth" (the bundled datasets were made with 2, as the
+#: identification's predictor integrates; the simulator's own default is 1).
+SUBSTEPS = 2
+
+
 def simulate_logs(params, *, duration: float = 60.0, kind: str = "prbs", controller: str = "pd", seed: int = 0,
-                  rate: float = 200.0, amp: int = 40, truth: bool = True):
+                  rate: float = 200.0, amp: int = 40, truth: bool = True, substeps: int | None = None):
     """Closed-loop logs (raw columns included) of a batch of robots, one simulator call.
 
     Parameters
@@ -59,6 +64,8 @@ def simulate_logs(params, *, duration: float = 60.0, kind: str = "prbs", control
         ``"pd"`` (PD with wheel-speed path) or ``"lqr"`` (designed on the default robot).
     seed : int
         Base seed of the sensor noise (element i gets ``seed + i``).
+    substeps : int, optional
+        RK4 steps per tick of the simulation (default :data:`SUBSTEPS`).
 
     Returns
     -------
@@ -69,5 +76,6 @@ def simulate_logs(params, *, duration: float = 60.0, kind: str = "prbs", control
     exc = excitation(kind, n, rate=rate, amp=amp, seed=1 + seed % 7)
     ctrl = PDWheel() if controller == "pd" else LQR.design(RobotParams(), rate=rate)
     scen = [Scenario(tilt=0.01, seed=seed + i) for i in range(len(params))]
-    res = simulate(list(params), ctrl, scenario=scen, excitation=exc, rate=rate, record_raw=True)
+    res = simulate(list(params), ctrl, scenario=scen, excitation=exc, rate=rate, record_raw=True,
+                   substeps=SUBSTEPS if substeps is None else int(substeps))
     return [res.to_log_table(i, truth=truth) for i in range(len(params))]
