@@ -109,3 +109,16 @@ def test_batch_run_equals_step_wise_over_several_noise_blocks():
         np.testing.assert_array_equal(out.meas.speed, res.speed[:, k])
         np.testing.assert_array_equal(out.meas.accel_raw, res.accel_raw[:, k])
         np.testing.assert_array_equal(out.meas.enc, res.enc[:, k])
+
+
+def test_noise_follows_the_seed_whatever_the_order_of_the_batch():
+    """An element's noise depends only on its seed, not on where it sits in the batch."""
+    from twsbr.plant import RobotParams, Scenario, simulate
+    from twsbr.plant.baselines import PDWheel
+
+    seeds = [7, 3, 11]
+    batch = simulate(RobotParams(), PDWheel(), scenario=[Scenario(tilt=0.05, seed=s) for s in seeds], duration=2.0)
+    for i, s in enumerate(seeds):
+        alone = simulate(RobotParams(), PDWheel(), scenario=Scenario(tilt=0.05, seed=s), duration=2.0)
+        np.testing.assert_array_equal(batch.theta[i], alone.theta[0])
+        np.testing.assert_array_equal(batch.u[i], alone.u[0])

@@ -13,7 +13,7 @@ Definitions, for a run of ``N`` ticks at period ``dt`` with true tilt
   ``overshoot_ratio`` is ``overshoot / |theta_0|`` (nan if ``theta_0 = 0``);
 - ``itae = sum_k t_k |theta_k| dt`` [rad s^2], ``ise = sum_k theta_k^2 dt`` [rad^2 s];
 - ``max_abs_u``, ``rms_u`` [counts] of the applied (integer) command;
-- ``saturation_fraction``: fraction of ticks whose command was clipped;
+- ``saturation_fraction``: fraction of ticks whose applied command is at the +/-255 limit;
 - ``sum_abs_du = sum_k |u_k - u_{k-1}|`` [counts] (total variation);
 - ``max_abs_x`` [m] (true wheel-centre position) and ``final_speed``, the
   magnitude of the mean speed over the last two seconds [m/s] (a limit cycle

@@ -149,7 +149,8 @@ class TickOutput:
     command : ndarray, shape (B,)
         Controller output plus excitation before rounding and saturation [counts].
     saturated : ndarray of bool, shape (B,)
-        Whether the command was clipped at +/-255.
+        Whether the applied command is at the +/-255 limit (clipped here, or
+        already by the controller).
     state : ndarray, shape (B, 4)
         True state ``[x, theta, v, omega]`` at ``t``.
     fell : ndarray of bool, shape (B,)
@@ -316,6 +317,9 @@ class Simulator:
         self._dist_ticks = {int(t) for t in self.dist_tick}
         self.seeds = np.array([s.seed for s in sc], dtype=np.int64)
         self._uniq_seeds, self._seed_index = np.unique(self.seeds, return_inverse=True)
+        # Streams are drawn per unique seed, in sorted order: elements need the
+        # mapping unless every seed is distinct and already sorted.
+        self._remap_noise = not np.array_equal(self._seed_index, np.arange(B))
         self._noisy = cfg.accel_noise > 0 or cfg.gyro_noise > 0
         # RK4 stages: stage j lives in one (6, B) array, rows [x, theta, v, omega, vdot, omegadot];
         # rows 0:4 are the stage state and rows 2:6 its derivative, so d(x, theta)/dt needs no copy.
@@ -384,7 +388,7 @@ class Simulator:
                 rngs[j].standard_normal(out=blk[j - j0])
             src = blk[: j1 - j0].reshape(j1 - j0, _NOISE_BLOCK, 3).transpose(1, 2, 0)
             np.multiply(src, col, out=out[:, :, j0:j1])
-        if n != self.batch:
+        if self._remap_noise:
             out = out[:, :, self._seed_index]
         return out
 
@@ -663,7 +667,7 @@ class Simulator:
         if not mag.max() < math.inf:             # a nan or an infinity somewhere (max propagates nan)
             np.nan_to_num(cmd, copy=False, nan=0.0)
             np.abs(np.rint(cmd, rounded), mag)
-        np.greater(mag, _PWM_MAX_F, saturated)
+        np.greater_equal(mag, _PWM_MAX_F, saturated)  # at the limit, clipped here or by the controller
         np.maximum(rounded, -_PWM_MAX_F, out=rounded)
         np.minimum(rounded, _PWM_MAX_F, out=rounded)
         if not self._all_alive:
