@@ -361,7 +361,9 @@ def greybox_residuals(result: GreyBoxResult, obs_list, known: RobotParams, *, nu
         st = states[i]
         z[k] = (st["x"][s], st["theta"][s], st["v"][s], st["omega"][s])
     wts = {c: 1.0 / max(s, 1e-12) for c, s in result.sigma.items()}
-    _, z, _, _, _ = est._lm(win, [], np.zeros(0), z, P, wts, max_iter=6, fit_params=False)
+    # States: first on each window's short prefix (nearly linear), then over the whole window.
+    _, z, _, _, _ = est._lm(est._prefix(win, min(L, 30)), [], np.zeros(0), z, P, wts, max_iter=8, fit_params=False)
+    _, z, _, _, _ = est._lm(win, [], np.zeros(0), z, P, wts, max_iter=8, fit_params=False)
     pred = simulate_windows(win, P, z[:, None, :], params, accel_lag=result.setup.accel_lag, substeps=result.substeps)
     res = {c: [np.where(win.M[c][k] > 0, win.Y[c][k] - pred[c][k, 0], np.nan) for k in range(win.U.shape[0])]
            for c in win.channels}
