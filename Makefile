@@ -11,7 +11,7 @@ SEED   ?= 1
 
 # System packages the tests need: the AVR toolchain and simulator, the
 # Arduino core, and Chromium for the report's browser test.
-SYSTEM_PACKAGES := gcc-avr avr-libc binutils-avr simavr libsimavr-dev arduino-core-avr arduino-mk \
+SYSTEM_PACKAGES := gcc-avr avr-libc binutils-avr simavr libsimavr-dev arduino-core-avr arduino-mk arduino-builder \
                    libelf-dev pkg-config chromium
 
 .PHONY: help venv system-deps node-deps demo test test-fast bench clean
