@@ -145,15 +145,8 @@ def _held_reading(sim: Simulator, theta0: float, rng, sensors: SensorConfig, par
 
 
 def _pick_up(sim: Simulator) -> None:
-    """Put the robot upright and still at its place (and count it as standing again after a fall).
-
-    The simulator has no public way to revive a fallen element, so this sets
-    its state and fall flags directly (``Y``, ``alive``, ``_all_alive``).
-    """
-    sim.Y[:, 0] = [sim.Y[0, 0], 0.0, 0.0, 0.0]
-    sim.alive[:] = True
-    if hasattr(sim, "_all_alive"):
-        sim._all_alive = True
+    """Put the robot upright and still at its place (and count it as standing again after a fall)."""
+    sim.set_state([sim.state[0, 0], 0.0, 0.0, 0.0], revive=True)
 
 
 def run_pil(elf, cfg, *, params: RobotParams | None = None, scenario: Scenario | None = None,

@@ -312,3 +312,27 @@ def test_bad_input_raises_parameter_errors():
         Scenario(seed=-1)
     with pytest.raises(ParameterError):
         simulate(p, object(), duration=0.1)
+
+
+def test_set_state_revives_a_fallen_robot():
+    from twsbr.plant.baselines import PDWheel
+    from twsbr.plant.simulate import Simulator
+
+    sim = Simulator(RobotParams(), PDWheel(), scenario=Scenario(tilt=1.0, seed=1))
+    sim.reset()
+    out = sim.step()
+    assert out.fell.all() and out.u[0] == 0          # past 45 deg: fallen, motors cut
+    sim.set_state([0.0, 0.05, 0.0, 0.0])
+    assert sim.alive.all()
+    np.testing.assert_allclose(sim.state[0], [0.0, 0.05, 0.0, 0.0])
+    # Held still with the motors off while the tilt estimate converges (as the
+    # firmware re-arms only once the robot is upright and still), then released.
+    sim.stop()
+    for _ in range(200):
+        sim.set_state([0.0, 0.05, 0.0, 0.0])
+        sim.step()
+    sim.start()
+    for _ in range(400):
+        out = sim.step()
+    assert not out.fell.any()
+    assert abs(sim.state[0, 1]) < 0.02                 # the controller runs again and rights it

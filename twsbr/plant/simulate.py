@@ -431,6 +431,26 @@ class Simulator:
         """Motors off from the next tick on; the plant and sensors keep running."""
         self.running = False
 
+    def set_state(self, state, *, revive: bool = True) -> None:
+        """Put the robots in the given true states, e.g. picked up and set upright after a fall.
+
+        Parameters
+        ----------
+        state : array_like, shape (4,) or (B, 4)
+            ``[x, theta, v, omega]`` of every element (or one for all).
+        revive : bool
+            Count fallen elements as standing again (their motors run and their
+            state integrates from the next tick on).
+        """
+        state = np.broadcast_to(np.asarray(state, dtype=float), (self.batch, 4))
+        if not np.all(np.isfinite(state)):
+            raise ParameterError("set_state needs finite states")
+        self.Y[:] = state.T
+        self._meas = None
+        if revive:
+            self.alive[:] = True
+            self._all_alive = True
+
     @property
     def t(self) -> float:
         """Time of the current (next to run) tick [s]."""
