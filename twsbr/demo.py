@@ -42,8 +42,9 @@ def _stderr(line: str) -> None:
 class _Steps:
     """Runs ``twsbr`` commands in-process and keeps a summary of each."""
 
-    def __init__(self, out: Path, progress: Callable[[str], None]):
+    def __init__(self, out: Path, progress: Callable[[str], None], total: int):
         self.out = out
+        self.total = total
         self.progress = progress
         self.steps: list[dict] = []
         self.log = open(out / "demo.log", "w", encoding="utf-8")
@@ -75,7 +76,7 @@ class _Steps:
         if argv:
             entry["command"] = " ".join(argv)
         self.steps.append(entry)
-        self.progress(f"[{len(self.steps)}/7] {step:<9} {seconds:6.1f} s  {entry['line']}")
+        self.progress(f"[{len(self.steps)}/{self.total}] {step:<9} {seconds:6.1f} s  {entry['line']}")
         return doc
 
 
@@ -101,13 +102,14 @@ def _one_line(step: str, doc: dict) -> str:
     if step == "lut":
         return f"{doc['shape'][0]}x{doc['shape'][1]} table, {doc['bytes']} bytes, max error {100 * doc['max_error']:.3f} % of full scale"
     if step == "firmware":
-        b = doc.get("build", {})
-        v = doc.get("verify", {})
-        line = f"flash {b.get('flash')} B, RAM {b.get('ram')} B"
-        if v:
-            line += (f"; simavr: {'balances' if v['pil_balanced'] else 'does NOT balance'}, "
-                     f"max |theta - python| {v['theta_max_abs_diff']:.4f} rad, tick {v['tick_cycles_max']} cycles")
-        return line
+        b = doc["build"]
+        return (f"{doc['sketch']}: flash {b['flash']} B, static RAM {b['ram']} B "
+                f"({'within' if b['within_limits'] else 'OVER'} the 24 KB / 1 KB limits)")
+    if step == "simavr":
+        return (f"{doc['ticks'] / 200:.0f} s in simavr: {'balances' if doc['pil_balanced'] else 'does NOT balance'}, "
+                f"max |theta - python| {doc['theta_max_abs_diff']:.4f} rad, control step <= "
+                f"{doc['control_cycles_max']} cycles, tick <= {doc['tick_cycles_max']} cycles "
+                f"({doc['tick_cycles_max'] / 16:.0f} us) (timed with the firmware step)")
     if step == "report":
         return doc["index"]
     return ""
@@ -188,7 +190,7 @@ def run_demo(out, *, dataset: str | None = None, budget: str = "60s", seed: int 
     out = Path(out)
     (out / "report").mkdir(parents=True, exist_ok=True)
     t_start = time.perf_counter()
-    steps = _Steps(out, progress)
+    steps = _Steps(out, progress, total=7 if firmware else 5)
     try:
         log, validation, meta = _log_step(steps, dataset)
         robot = _write_robot_file(out, meta)
@@ -199,8 +201,10 @@ def run_demo(out, *, dataset: str | None = None, budget: str = "60s", seed: int 
                                "--report", str(out / "report" / TUNE_REPORT)])
         steps.command("lut", ["lut", str(out / "controller.json"), "-o", str(out / "lut.json")])
         if firmware:
-            steps.command("firmware", ["firmware", str(out / "lut.json"), "-o", str(out / "firmware"),
-                                       "--robot", str(robot), "--build", "--verify"])
+            fw = steps.command("firmware", ["firmware", str(out / "lut.json"), "-o", str(out / "firmware"),
+                                            "--robot", str(robot), "--build", "--verify"])
+            # The same command ran the processor-in-the-loop check: its own line.
+            steps.record("simavr", 0.0, fw["verify"], line=_one_line("simavr", fw["verify"]))
         report = steps.command("report", ["report", str(out), "--log", str(log), "--seed", str(seed)])
     finally:
         steps.close()

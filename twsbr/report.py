@@ -58,6 +58,8 @@ def _esc(x) -> str:
 def _fmt(v, spec: str = ".4g") -> str:
     if v is None:
         return "-"
+    if isinstance(v, (int, np.integer)) and not isinstance(v, bool) and spec == "d":
+        return format(int(v), "d")
     if isinstance(v, (int, float, np.floating)):
         return "-" if not np.isfinite(v) else format(float(v), spec)
     return _esc(v)
