@@ -60,6 +60,7 @@ from twsbr.tuning.ensemble import Ensemble, RobustSpec, build_ensemble, parse_ro
 from twsbr.tuning.executor import evaluate, process_pool
 from twsbr.tuning.final import compile_program, firmware_controller
 from twsbr.tuning.modelfile import TuningModel, load_model
+from twsbr.tuning.pdequiv import pd_equivalent
 from twsbr.tuning.optimizers import Generation, StopSearch, compass_polish, make_optimizer
 from twsbr.tuning.problem import MODELS, TuningProblem
 from twsbr.tuning.scenarios import Scenario, parse_scenarios
@@ -188,7 +189,7 @@ class SearchPlan:
 
         # Verification (finalists on 5 s and 30 s runs, one table compile) is charged up front.
         out = {"popsize": pop, "finalists": 6}
-        budget = max(seconds - 7 * gen_time("nonlinear", 6) - COMPILE_SECONDS, 0.0)
+        budget = max(seconds - 7 * gen_time("nonlinear", 6) - 2 * COMPILE_SECONDS, 0.0)
         for stage, n in (("pd", n_pd), ("flc", n_flc)):
             share = budget * _STAGE_SHARE[stage]
             lin_share = _PHASE_SHARE["linear"] if "linear" in against else 0.0
@@ -217,7 +218,7 @@ class SearchPlan:
             steps = steps_linear if model == "linear" else steps_nonlinear
             return steps * (a + b * P * runs) + P * c
 
-        total = 7 * gen_time("nonlinear", self.finalists) + COMPILE_SECONDS
+        total = 7 * gen_time("nonlinear", self.finalists) + 2 * COMPILE_SECONDS
         for stage, n in (("pd", n_pd), ("flc", n_flc)):
             lin, nl, pol = (getattr(self, f"{stage}_{k}") for k in ("linear", "nonlinear", "polish"))
             if "linear" in against:
@@ -248,6 +249,14 @@ class StageResult:
     verify_band : float
         Worst-plant fraction of the verification runs (30 s) spent outside the
         settling band after ``t_band``; ``cost = search_cost + w_band * verify_band``.
+    arithmetic : str
+        How ``cost`` was scored: ``"fixed"`` (the firmware's fixed-point table
+        arithmetic on the compiled table) or ``"float"`` (the PD's own float
+        controller).
+    fixed_cost : float
+        PD only: the same cost of the PD's exact FLC equivalent
+        (:func:`twsbr.tuning.pdequiv.pd_equivalent`), compiled and run in the
+        firmware's fixed-point arithmetic like the tuned FLC (NaN if not scored).
     """
 
     name: str
@@ -258,11 +267,14 @@ class StageResult:
     history: tuple = ()
     search_cost: float = float("nan")
     verify_band: float = float("nan")
+    arithmetic: str = "float"
+    fixed_cost: float = float("nan")
 
     def to_dict(self) -> dict:
         return {"name": self.name, "x": list(self.x), "cost": self.cost, "parameters": self.parameters,
                 "evaluations": self.evaluations, "history": [g.to_dict() for g in self.history],
-                "search_cost": self.search_cost, "verify_band": self.verify_band}
+                "search_cost": self.search_cost, "verify_band": self.verify_band, "arithmetic": self.arithmetic,
+                "fixed_cost": self.fixed_cost}
 
     @classmethod
     def from_dict(cls, d: dict) -> "StageResult":
@@ -270,7 +282,10 @@ class StageResult:
                    evaluations=int(d["evaluations"]),
                    history=tuple(Generation.from_dict(g) for g in d.get("history", ())),
                    search_cost=float(d.get("search_cost", float("nan"))),
-                   verify_band=float(d.get("verify_band", float("nan"))))
+                   verify_band=float(d.get("verify_band", float("nan"))),
+                   arithmetic=str(d.get("arithmetic", "float")),
+                   fixed_cost=float(d.get("fixed_cost", float("nan")) if d.get("fixed_cost") is not None
+                                    else float("nan")))
 
 
 @dataclass(frozen=True)
@@ -489,11 +504,23 @@ class FlcTuner:
                                    lambda *a: None, int(self.seed))
             band_spec = _band_spec(cost)
             band = self._verify_band(pd_space, np.asarray(stage.x), common, band_spec, executor)
+            fixed = self._pd_fixed_cost(stage.parameters, start, common, band_spec, cost, executor)
         finally:
             if own_pool is not None:
                 own_pool.shutdown()
         return StageResult(stage.name, stage.x, stage.cost + cost.w_band * band, stage.parameters,
-                           stage.evaluations, stage.history, search_cost=stage.cost, verify_band=band)
+                           stage.evaluations, stage.history, search_cost=stage.cost, verify_band=band,
+                           arithmetic="float", fixed_cost=fixed)
+
+    def _pd_fixed_cost(self, pd_params, start, common, band_spec, cost, executor) -> float:
+        """The reported cost of the PD's exact FLC equivalent, compiled, in fixed point."""
+        program, _ = (self.compiler or compile_program)(pd_equivalent(pd_params, start))
+        space = _ProgramSpace(program)
+        short = TuningProblem(space, model="nonlinear", horizon=self.horizon, **common)
+        long = TuningProblem(space, model="nonlinear", horizon=self.verify_horizon, **{**common, "cost": band_spec})
+        c = float(evaluate(short, np.zeros((1, 1)), executor=executor)[0])
+        b = float(evaluate(long, np.zeros((1, 1)), executor=executor)[0])
+        return c + cost.w_band * b
 
     def _verify_band(self, space, x, common, band_spec, executor) -> float:
         """Worst-plant fraction outside the band over the verification horizon."""
@@ -572,60 +599,81 @@ class FlcTuner:
             starts = _unique_rows([x_pd, *seeds, flc_space.x0()])
             flc_stage, runners = self._stage("flc", flc_space, starts, 0.08, plan, against,
                                              common, lin_horizon, lin_nominal, objective, make_cb, seed)
-            # The best candidates (fixed-point arithmetic, candidate tables) are re-run over the
-            # paper's 30 s on every plant: the search horizon cannot see slow events (the position
-            # loop reversing the command through the dead zone). The order: finalists that never leave
-            # the settling band after 1 s first, then search cost plus the worst fraction of the 30 s
-            # spent outside the band. The dead-zone seeds are always finalists. The first finalist whose compiled table
-            # (what `twsbr lut` builds) keeps every robot up is the result.
+            # The finalists: the best FLC candidates, the dead-zone seeds, and the best PD itself as an
+            # exact Sugeno FLC (twsbr.tuning.pdequiv: the FLC's space contains the PD). Every finalist is
+            # scored with the reported cost -- the 5 s search cost plus w_band x the worst-plant fraction
+            # of the paper's 30 s outside the band (the search horizon cannot see slow events, like the
+            # position loop reversing the command through the dead zone) -- in the firmware's fixed-point
+            # arithmetic, first on candidate tables, then on the compiled table (what `twsbr lut` builds).
+            # Finalists are compiled in order of their candidate cost until the next one's candidate cost
+            # exceeds the best compiled cost; the lowest-cost compiled finalist that keeps every robot up
+            # is the result.
             finals = _unique_rows([np.asarray(flc_stage.x)] + [np.asarray(x) for x in runners])[: plan.finalists]
             finals = _unique_rows(finals + seeds)
             fixed_space = flc_space.with_arithmetic("fixed")
-            fixed_problem = TuningProblem(fixed_space, model="nonlinear", horizon=self.horizon, **common)
-            cand_costs = evaluate(fixed_problem, np.vstack(finals + [flc_space.x0()]), executor=executor)
+            pd_desc = pd_equivalent(pd_params, start)
+            descs = [flc_space.describe(x) for x in finals] + [pd_desc, flc_space.describe(flc_space.x0())]
+            i_pd = len(finals)
+            desc_space = _DescriptionSpace(descs)
+            fixed_problem = TuningProblem(desc_space, model="nonlinear", horizon=self.horizon, **common)
+            band_spec = _band_spec(cost)
+            long_problem = TuningProblem(desc_space, model="nonlinear", horizon=self.verify_horizon,
+                                         **{**common, "cost": band_spec})
+            index = np.arange(len(descs), dtype=float)[:, None]
+            cand_costs = evaluate(fixed_problem, index, executor=executor)
             start_cost = float(cand_costs[-1])
             cand_costs = cand_costs[:-1]
-            band_spec = _band_spec(cost)
-            long_problem = TuningProblem(fixed_space, model="nonlinear", horizon=self.verify_horizon,
-                                         **{**common, "cost": band_spec})
-            long_costs = evaluate(long_problem, np.vstack(finals), executor=executor)
-            # Finalists that never leave the band after 1 s (worst plant) first, then by cost.
-            inband = long_costs <= 1e-3
-            key = cand_costs + long_costs + np.where(inband, 0.0, 1.0)
+            long_costs = evaluate(long_problem, index[:-1], executor=executor)
+            key = cand_costs + cost.w_band * long_costs
             order = [int(i) for i in np.argsort(key, kind="stable")]
             compiler = self.compiler or compile_program
             chosen = None
             finalists = []
             for i in order:
-                desc_i = flc_space.describe(finals[i])
-                program, lut_report = compiler(desc_i)
+                if chosen is not None and chosen[1] < FALL_PENALTY and key[i] > chosen[1]:
+                    break
+                program, lut_report = compiler(descs[i])
                 lut_report = _plain({k: v for k, v in lut_report.items() if k != "seconds"})
                 c = float(evaluate(_ProgramProblem(program, fixed_problem), np.zeros((1, 1)))[0])
-                finalists.append({"candidate_cost": float(cand_costs[i]), "long_band_cost": float(long_costs[i]),
-                                  "compiled_cost": c,
+                band_i = float(evaluate(_ProgramProblem(program, long_problem), np.zeros((1, 1)))[0])
+                total = c + cost.w_band * band_i
+                finalists.append({"kind": "pd-equivalent" if i == i_pd else "flc",
+                                  "candidate_cost": float(cand_costs[i]), "long_band_cost": float(long_costs[i]),
+                                  "compiled_cost": c, "compiled_band": band_i, "cost": total,
                                   "lut": {k: lut_report.get(k) for k in ("shape", "bytes", "max_error", "met")}})
-                if chosen is None or c < chosen[1]:
-                    chosen = (i, c, program, lut_report)
-                if c < FALL_PENALTY:
-                    break
-            best = finals[chosen[0]]
-            # The reported costs add the verification runs' band term, for the FLC (compiled
-            # program) and the PD alike: the targets ask for 30 s in the band, not 5 s.
-            flc_band = float(evaluate(_ProgramProblem(chosen[2], long_problem), np.zeros((1, 1)))[0])
+                if chosen is None or total < chosen[1]:
+                    chosen = (i, total, program, lut_report, c, band_i)
+            best_desc = descs[chosen[0]]
+            flc_total, flc_search, flc_band = chosen[1], chosen[4], chosen[5]
+            # The best PD as the firmware would run it (its exact FLC, compiled): the same arithmetic,
+            # cost, ensemble and scenarios as the FLC; the float PD's cost is reported next to it.
+            pd_fw = next((f for f, i in zip(finalists, order) if i == i_pd), None)
+            if pd_fw is None:
+                prog_pd, _ = compiler(pd_desc)
+                c_pd = float(evaluate(_ProgramProblem(prog_pd, fixed_problem), np.zeros((1, 1)))[0])
+                b_pd = float(evaluate(_ProgramProblem(prog_pd, long_problem), np.zeros((1, 1)))[0])
+            else:
+                c_pd, b_pd = pd_fw["compiled_cost"], pd_fw["compiled_band"]
             pd_band = self._verify_band(pd_space, np.asarray(pd_stage.x), common, band_spec, executor)
         finally:
             if own_pool is not None:
                 own_pool.shutdown()
-        desc = flc_space.describe(best)
-        desc = desc.replace(name="tuned", notes=f"twsbr tune: start {getattr(start, 'name', start)}, "
-                                                f"tune {','.join(tune)}, seed {seed}")
-        flc_total = chosen[1] + cost.w_band * flc_band
-        flc_stage = StageResult(flc_stage.name, tuple(float(v) for v in best), flc_total,
-                                flc_space.parameters(best), flc_stage.evaluations, flc_stage.history,
-                                search_cost=chosen[1], verify_band=flc_band)
+        if chosen[0] == i_pd:
+            best_x, best_params = None, {**pd_params, "structure": "pd-equivalent"}
+        else:
+            best_x = finals[chosen[0]]
+            best_params = flc_space.parameters(best_x)
+        desc = best_desc.replace(name="tuned", notes=f"twsbr tune: start {getattr(start, 'name', start)}, "
+                                                     f"tune {','.join(tune)}, seed {seed}"
+                                                     + (" (the best PD as an exact FLC)" if best_x is None else ""))
+        flc_stage = StageResult(flc_stage.name, tuple(float(v) for v in best_x) if best_x is not None else (),
+                                flc_total, best_params, flc_stage.evaluations, flc_stage.history,
+                                search_cost=flc_search, verify_band=flc_band, arithmetic="fixed",
+                                fixed_cost=flc_total)
         pd_stage = StageResult(pd_stage.name, pd_stage.x, pd_stage.cost + cost.w_band * pd_band, pd_params,
                                pd_stage.evaluations, pd_stage.history, search_cost=pd_stage.cost,
-                               verify_band=pd_band)
+                               verify_band=pd_band, arithmetic="float",
+                               fixed_cost=c_pd + cost.w_band * b_pd)
         options = {"start": getattr(start, "name", str(self.start)), "tune": list(tune), "against": list(against),
                    "robust": robust.to_dict(), "seed": seed, "optimizer": self.optimizer, "horizon": self.horizon,
                    "budget_seconds": budget_s}
@@ -708,6 +756,21 @@ def _unique_rows(rows):
         if not any(np.array_equal(r, o) for o in out):
             out.append(r)
     return out
+
+
+class _DescriptionSpace:
+    """A space whose one coordinate indexes a list of descriptions (fixed-point candidate tables)."""
+
+    n = 1
+
+    def __init__(self, descs):
+        self.descs = list(descs)
+
+    def bank(self, X):
+        from twsbr.tuning.fixedbank import FixedFLCBank
+
+        idx = np.rint(np.atleast_2d(X)[:, 0]).astype(int)
+        return FixedFLCBank.from_descriptions([self.descs[i] for i in idx])
 
 
 class _ProgramSpace:
