@@ -104,6 +104,19 @@ def test_cost_accumulator_terms_and_fall():
     assert aggregate(costs, 1.0)[0] == 3.0
 
 
+def test_band_and_settle_terms():
+    # 2 s at 100 Hz, band enforced from 1 s (100 ticks after it): run 0 leaves the band for the
+    # first 10 ticks after 1 s; run 1 for one tick at 1.8 s only (a late excursion).
+    zero = dict(w_itae=0, w_ise=0, w_effort=0, w_chatter=0, w_x=0)
+    for spec, expect in ((CostSpec(**zero, w_band=1.0), [0.10, 0.01]),
+                         (CostSpec(**zero, w_band=0.0, w_settle=1.0), [0.10, 0.81])):
+        acc = RunCostAccumulator(spec, 2, 200, 0.01)
+        for k in range(200):
+            th = np.array([0.05 if 100 <= k < 110 else 0.0, 0.05 if k == 180 else 0.0])
+            acc.update(th, np.zeros(2), np.zeros(2))
+        np.testing.assert_allclose(acc.costs(), expect)
+
+
 # -- optimizers ------------------------------------------------------------------
 def _sphere(X):
     return np.sum((X - 0.3) ** 2, axis=1)
@@ -266,3 +279,28 @@ def test_process_pool_gives_the_same_costs():
     assert chunk_bounds(5, 2) == [(0, 2), (2, 5)] or chunk_bounds(5, 2) == [(0, 3), (3, 5)]
     with pytest.raises(ParameterError):
         process_pool(0)
+
+
+# -- the best PD as an exact FLC ----------------------------------------------------------
+def test_pd_equivalent_is_the_pd_exactly():
+    from twsbr.tuning.final import compile_program, firmware_controller
+    from twsbr.tuning.pdequiv import PD_WIDTH, pd_equivalent
+
+    pd = {"Kp": 1500.0, "Kd": 60.0, "Kv": 400.0, "Kx": 60.0, "tau": 0.02}
+    d = pd_equivalent(pd, preset("sugeno7x7"))
+    E, W = np.meshgrid(np.linspace(-0.4, 0.4, 17), np.linspace(-10, 10, 21))
+    inside = (np.abs(pd["Kp"] * E) <= PD_WIDTH * 255) & (np.abs(pd["Kd"] * W) <= PD_WIDTH * 255)
+    np.testing.assert_allclose(d.pd_term(E, W)[inside], (pd["Kp"] * E + pd["Kd"] * W)[inside], atol=1e-9)
+    program, report = compile_program(d)
+    assert report["exact"] and report["met"]
+    # Closed loop on the nonlinear model: the firmware arithmetic of the equivalent vs the float PD.
+    p = RobotParams()
+    tm = TuningModel.from_params(p)
+    scen = [PlantScenario(tilt=0.1, seed=3)]
+    r_fw = simulate([p], firmware_controller([program]), scenario=scen, duration=3.0, sensors=tm.sensors)
+    r_pd = simulate([p], PDBank(**{k: [v] for k, v in pd.items()}), scenario=scen, duration=3.0, sensors=tm.sensors)
+    assert not r_fw.fell[0] and not r_pd.fell[0]
+    th_fw, th_pd = r_fw.states[0, :, 1], r_pd.states[0, :, 1]
+    assert np.max(np.abs(th_fw - th_pd)) < 0.01          # the same loop, up to fixed-point rounding
+    du = np.abs(r_fw.u[0] - r_pd.u[0])[:200]              # integer PWM, fixed-point speed path
+    assert np.mean(du) < 1.5 and np.max(du) < 10

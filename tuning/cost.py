@@ -6,6 +6,7 @@ applied PWM ``u_k``, wheel-centre position ``x_k``)::
     J = w_itae * sum(t_k |theta_k|) dt  +  w_ise * sum(theta_k^2) dt
       + w_effort * sum((u_k / 255)^2) dt  +  w_chatter * sum(|u_k - u_{k-1}| / 255)
       + w_x * sum(x_k^2) dt  +  w_band * T_band * (fraction of ticks t_k >= t_band with |theta_k| > band)
+      + w_settle * T_band * (fraction of the ticks t_k >= t_band up to the last one with |theta_k| > band)
 
 All terms are divided by the horizon ``T dt`` (time averages; the chattering
 term is the command's total variation per second) so that weights mean the
@@ -19,7 +20,12 @@ same for any horizon. Hard constraints are penalties far above any feasible cost
 The band term is the settling target (within +/-0.01 rad after 1 s, and
 staying there) as a cost: a controller that keeps a small limit cycle around
 upright (the dead zone and the Coulomb friction make one) pays for the time
-it spends outside the band.
+it spends outside the band. The settle term measures the target itself: the
+time from ``t_band`` until the run enters the band for good (one late
+excursion -- a dead-zone crossing of the position loop at 20 s -- costs the
+whole 19 s, where the band term charges the few ticks outside). The tuner's
+30 s verification uses the settle term (see ``twsbr.tuning.tuner``); the
+search's default weight is 0.
 
 The per-plant cost is the mean over the scenarios (and noise seeds); the
 ensemble cost is the worst case or a high quantile over the plants
@@ -60,6 +66,9 @@ class CostSpec:
         Weight of the squared wheel-centre position [1/m^2] (keeps the robot in place).
     w_band : float
         Weight of the time spent outside the settling band after ``t_band``.
+    w_settle : float
+        Weight of the time from ``t_band`` to the last tick outside the band
+        (the settling time beyond the target, as a fraction of the horizon after ``t_band``).
     band : float
         Settling band [rad].
     t_band : float
@@ -78,6 +87,7 @@ class CostSpec:
     w_chatter: float = 0.002
     w_x: float = 1.0
     w_band: float = 2.0
+    w_settle: float = 0.0
     band: float = 0.01
     t_band: float = 1.0
     fall_angle: float = 0.6
@@ -137,6 +147,7 @@ class RunCostAccumulator:
         self.xsq = np.zeros(batch)
         self.sat = np.zeros(batch)
         self.out_band = np.zeros(batch)
+        self.last_out = np.full(batch, -1, dtype=np.int64)
         self.k_band = int(np.ceil(spec.t_band / self.dt - 1e-9))
         self.fall_tick = np.full(batch, -1, dtype=np.int64)
         self.u_prev = None
@@ -155,7 +166,9 @@ class RunCostAccumulator:
         self.xsq += x * x
         self.sat += np.abs(u) >= 255.0
         if self.k >= self.k_band:
-            self.out_band += ~(a <= self.spec.band)
+            out = ~(a <= self.spec.band)
+            self.out_band += out
+            self.last_out[out] = self.k
         newly = (self.fall_tick < 0) & ~(a <= self.spec.fall_angle)  # NaN counts as a fall
         self.fall_tick[newly] = self.k
         self.k += 1
@@ -168,7 +181,8 @@ class RunCostAccumulator:
         j = (s.w_itae * self.itae * self.dt / horizon + s.w_ise * self.ise / T
              + s.w_effort * self.effort / T + s.w_chatter * self.chatter / horizon
              + s.w_x * self.xsq / T
-             + s.w_band * self.out_band / max(T - self.k_band, 1))
+             + s.w_band * self.out_band / max(T - self.k_band, 1)
+             + s.w_settle * np.where(self.last_out >= 0, self.last_out - self.k_band + 1, 0) / max(T - self.k_band, 1))
         j = np.where(np.isfinite(j), j, 0.0)
         fell = self.fall_tick >= 0
         remaining = np.where(fell, 1.0 - self.fall_tick / T, 0.0)

@@ -730,9 +730,11 @@ class FlcTuner:
 
 
 def _band_spec(cost: CostSpec) -> CostSpec:
-    """The cost with only the band term, of weight 1 (fraction of ticks outside the band)."""
+    """The verification's band term alone, of weight 1: the settle term (time from ``t_band`` to the
+    last tick outside the band, as a fraction of the horizon after ``t_band``): the target is to
+    settle *and stay*, so one late excursion costs all the time before it."""
     return CostSpec.from_dict({**cost.to_dict(), "w_itae": 0.0, "w_ise": 0.0, "w_effort": 0.0, "w_chatter": 0.0,
-                               "w_x": 0.0, "w_band": 1.0})
+                               "w_x": 0.0, "w_band": 0.0, "w_settle": 1.0})
 
 
 def _plain(obj):
