@@ -479,7 +479,9 @@ def write_sketch(out_dir, core, cfg: FirmwareConfig, *, source: Mapping[str, Any
     (folder / "host").mkdir(exist_ok=True)
     consts = derived_constants(cfg, core)
     record = {"config": cfg.to_dict(), "core": core.describe(), "constants": consts, "source": dict(source or {})}
-    h = config_hash(record)
+    # The hash identifies what the firmware does (configuration, controller,
+    # constants), not where its source file was: the path is left out.
+    h = config_hash({**record, "source": {k: v for k, v in record["source"].items() if k != "path"}})
     exc_defines, ms_table = _excitation_defines(cfg)
     files: dict[str, str] = {}
     files[f"{cfg.name}.ino"] = _template("sketch", "sketch.ino")

@@ -316,6 +316,9 @@ def compile_lut(desc: ControllerDescription, *, max_error: float = 0.01, budget:
                         tried=tuple(tried))
         stats = rep.to_dict()
         stats.pop("tried")
+        # The table's stats go into lut.json: no wall-clock time there, so the
+        # same controller always gives the same file (and firmware config hash).
+        stats.pop("seconds")
         return Lut(e=lut.e, d=lut.d, table=lut.table, value_shift=lut.value_shift, grid=lut.grid,
                    stats=stats), rep
 

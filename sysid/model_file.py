@@ -14,7 +14,7 @@ the robot and its uncertainty::
      "linear":     LinearModel dict (dt, state, A, B, Ac, Bc, poles),       # grey-box linearization
      "blackbox":   {order, dt, outputs, A, B, C, D, K, u_mean, y_mean, poles, fit, orders} or null,
      "fit": {...}, "blackbox_fit": {...}, "whiteness": {...}, "warnings": [...],
-     "orientation": "upright" | "hanging", "validation": str, "timing": {...},
+     "orientation": "upright" | "hanging", "validation": str,
      "source": {"logs": [...], "validate": [...], "twsbr": version}}
 
 :func:`load_model` reads it back into an :class:`IdentifiedModel` (the file
@@ -179,6 +179,9 @@ class IdentifiedModel:
 def model_payload(result, *, logs=(), validate=(), version: str = "") -> dict:
     """The model-file payload of an :class:`~twsbr.sysid.pipeline.IdentificationResult`."""
     doc = result.summary()
+    # Wall-clock timings are in the --json summary, not in the model file:
+    # the same logs must give the same file.
+    doc.pop("timing", None)
     gb = result.greybox
     names, cov = (), np.zeros((0, 0))
     if gb is not None:

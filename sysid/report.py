@@ -222,9 +222,6 @@ def render_report(result, *, title: str = "twsbr identify") -> str:
     fr = _frequency_plot(result)
     if fr is not None:
         parts.append("<h2>Frequency response</h2>" + _img(fr, "frequency response"))
-    if result.timing:
-        parts.append("<p>Time: " + ", ".join(f"{html.escape(k)} {v:.2f} s" for k, v in result.timing.items())
-                     + "</p>")
     parts.append("</body></html>")
     return "\n".join(parts)
 

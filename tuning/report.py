@@ -187,8 +187,8 @@ def render_report(result, comparison, model) -> str:
              "<h1>Fuzzy controller tuning</h1>",
              f"<p>Model: {esc(str(model.source))}. Search: {esc(result.options.get('optimizer', ''))}, seed "
              f"{result.options.get('seed')}, start {esc(str(result.options.get('start')))}, tuned "
-             f"{esc(', '.join(result.options.get('tune', [])))}, budget {result.options.get('budget_seconds', 0):.0f} s "
-             f"({result.seconds:.1f} s used). Ensemble cost (worst case over {len(result.ensemble)} plants, "
+             f"{esc(', '.join(result.options.get('tune', [])))}, budget {result.options.get('budget_seconds', 0):.0f} s. "
+             f"Ensemble cost (worst case over {len(result.ensemble)} plants, "
              f"{len(result.scenarios)} scenarios, {result.options.get('horizon')} s): tuned FLC "
              f"<b>{result.cost:.4g}</b> (firmware arithmetic, compiled table), best PD <b>{result.pd.cost:.4g}</b>, "
              f"start {result.start_cost:.4g}.</p>"]

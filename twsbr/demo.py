@@ -215,5 +215,20 @@ def run_demo(out, *, dataset: str | None = None, budget: str = "60s", seed: int 
         "report": report["index"],
         "seconds": round(time.perf_counter() - t_start, 1),
     }
-    write_json(out / "demo.json", "twsbr.demo", summary)
+    # demo.json is one of the run's files: the same seed gives the same file,
+    # so it keeps every step's result but not the wall-clock times.
+    write_json(out / "demo.json", "twsbr.demo", {
+        "dataset": summary["dataset"], "seed": seed, "report": summary["report"],
+        "steps": [{k: v for k, v in step.items() if k != "seconds"} | {"result": _untimed(step["result"])}
+                  for step in summary["steps"]],
+    })
     return summary
+
+
+def _untimed(doc):
+    """A step's result without its wall-clock fields (``seconds``, ``timing``, ``elapsed``)."""
+    if isinstance(doc, dict):
+        return {k: _untimed(v) for k, v in doc.items() if k not in ("seconds", "timing", "elapsed")}
+    if isinstance(doc, list):
+        return [_untimed(v) for v in doc]
+    return doc
