@@ -117,11 +117,11 @@ def test_recovers_where_the_best_pd_recovers(outcomes, name, robot):
     assert o["flc_recovers_at_pd_max"], o
 
 
-@pytest.mark.xfail(strict=False, reason="open: on some datasets the in-band FLC the verification selects costs more "
-                   "than the best PD at a 60 s budget (search cost 0.10-0.30 vs 0.10 before the 30 s band term "
-                   "was part of the reported cost); see the tuning issue's closing note")
 @pytest.mark.parametrize("name", _datasets())
 def test_cost_no_higher_than_best_pd_with_the_same_budget(outcomes, name):
     o = outcomes[name]
     assert np.isfinite(o["cost"])
+    # The tuned FLC (compiled table, fixed point) against the PD searched with the whole budget,
+    # scored with its own float controller and, as the firmware would run it, as its exact FLC.
     assert o["cost"] <= o["pd_full_cost"], o
+    assert o["cost"] <= o["pd_full_fixed_cost"], o

@@ -605,9 +605,9 @@ class FlcTuner:
             # of the paper's 30 s outside the band (the search horizon cannot see slow events, like the
             # position loop reversing the command through the dead zone) -- in the firmware's fixed-point
             # arithmetic, first on candidate tables, then on the compiled table (what `twsbr lut` builds).
-            # Finalists are compiled in order of their candidate cost until the next one's candidate cost
-            # exceeds the best compiled cost; the lowest-cost compiled finalist that keeps every robot up
-            # is the result.
+            # Finalists are compiled in order of their candidate cost until one FLC finalist keeps every
+            # robot up (or the next one's candidate cost exceeds the best compiled cost), and the PD
+            # equivalent always; the lowest-cost compiled finalist is the result.
             finals = _unique_rows([np.asarray(flc_stage.x)] + [np.asarray(x) for x in runners])[: plan.finalists]
             finals = _unique_rows(finals + seeds)
             fixed_space = flc_space.with_arithmetic("fixed")
@@ -629,7 +629,12 @@ class FlcTuner:
             compiler = self.compiler or compile_program
             chosen = None
             finalists = []
+            # Compile in order of candidate cost until one FLC finalist keeps every robot up (a
+            # Mamdani table compile takes seconds), and the exact PD equivalent (5x5, fast) in any case.
+            verified = False
             for i in order:
+                if verified and i != i_pd:
+                    continue
                 if chosen is not None and chosen[1] < FALL_PENALTY and key[i] > chosen[1]:
                     break
                 program, lut_report = compiler(descs[i])
@@ -643,11 +648,14 @@ class FlcTuner:
                                   "lut": {k: lut_report.get(k) for k in ("shape", "bytes", "max_error", "met")}})
                 if chosen is None or total < chosen[1]:
                     chosen = (i, total, program, lut_report, c, band_i)
+                verified = verified or (c < FALL_PENALTY and i != i_pd)
+                if verified and any(f["kind"] == "pd-equivalent" for f in finalists):
+                    break
             best_desc = descs[chosen[0]]
             flc_total, flc_search, flc_band = chosen[1], chosen[4], chosen[5]
             # The best PD as the firmware would run it (its exact FLC, compiled): the same arithmetic,
             # cost, ensemble and scenarios as the FLC; the float PD's cost is reported next to it.
-            pd_fw = next((f for f, i in zip(finalists, order) if i == i_pd), None)
+            pd_fw = next((f for f in finalists if f["kind"] == "pd-equivalent"), None)
             if pd_fw is None:
                 prog_pd, _ = compiler(pd_desc)
                 c_pd = float(evaluate(_ProgramProblem(prog_pd, fixed_problem), np.zeros((1, 1)))[0])
