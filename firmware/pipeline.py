@@ -102,7 +102,9 @@ def make_firmware(controller=None, out_dir=".", *, excite: str | None = None, ro
     say(f"firmware: wrote {folder}")
     doc: dict[str, Any] = {"sketch": str(folder), "ino": str(folder / f"{cfg.name}.ino"), "name": cfg.name,
                            "core": core.describe(), "config": cfg.to_dict(), "source": source,
-                           "files": sorted(p.name for p in folder.iterdir() if p.is_file())}
+                           # What the generator wrote (not whatever an earlier build left in the folder).
+                           "files": sorted([*json.loads((folder / "config.json").read_text(encoding="utf-8"))["files"],
+                                            "config.json"])}
     if not (build or arduino or verify):
         return doc
     from twsbr.firmware.build import build_sketch
