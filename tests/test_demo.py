@@ -66,3 +66,28 @@ def test_demo_report_images_all_load_offline_in_chromium(demo):
     for section in ("log", "identification", "controller", "comparison", "firmware"):
         assert f"id='{section}'" in html
     assert "pil_" in html, "the processor-in-the-loop plot is missing"
+
+
+def _digests(folder):
+    import hashlib
+
+    skip = {".o", ".d", ".a", ".elf", ".map", ".lst", ".log"}
+    out = {}
+    for p in sorted(folder.rglob("*")):
+        if p.is_file() and p.suffix not in skip and p.name != "demo.log":
+            out[str(p.relative_to(folder))] = hashlib.sha256(p.read_bytes()).hexdigest()
+    return out
+
+
+@pytest.mark.slow
+def test_rerunning_the_demo_with_the_same_seed_gives_the_same_files(demo):
+    out, _, _ = demo
+    before = _digests(out)
+    stdout, stderr = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stdout(stdout), contextlib.redirect_stderr(stderr):
+        code = main(["demo", "--out", str(out), "--budget", "25s", "--seed", "3", "--json"])
+    assert code == 0, stderr.getvalue()[-2000:]
+    after = _digests(out)
+    assert after.keys() == before.keys()
+    changed = [name for name in before if before[name] != after[name]]
+    assert not changed, f"files that differ between two runs with the same seed: {changed}"
