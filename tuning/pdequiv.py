@@ -27,7 +27,7 @@ from twsbr.fuzzy.description import ControllerDescription, SpeedPath
 from twsbr.fuzzy.fis import FIS, SugenoOutput
 from twsbr.fuzzy.presets import SET_NAMES, partition_from_peaks
 
-__all__ = ["PD_WIDTH", "PD_PEAKS", "PdFlcSpace", "pd_equivalent"]
+__all__ = ["PD_WIDTH", "PD_PEAKS", "pd_equivalent"]
 
 #: Input saturation of the equivalent, in units of the PWM full scale per PD term.
 PD_WIDTH = 2.0
@@ -75,42 +75,3 @@ def pd_equivalent(pd: dict, like: ControllerDescription, *, width: float = PD_WI
                                         limit=like.speed.limit),
                         name=name, notes="the best PD as an exact Sugeno FLC (twsbr.tuning.pdequiv)")
 
-
-class PdFlcSpace:
-    """The PD's coordinates (:class:`twsbr.tuning.space.PdSpace`) mapped to the exact FLC equivalent.
-
-    The sub-family of the FLC space that is exactly a PD, run in the
-    firmware's fixed-point table arithmetic
-    (:class:`twsbr.tuning.fixedbank.FixedFLCBank`): the tuner polishes the
-    best PD in this space, i.e. in the arithmetic the firmware will run.
-
-    Parameters
-    ----------
-    like : ControllerDescription
-        See :func:`pd_equivalent`.
-    """
-
-    kind = "flc-pd"
-
-    def __init__(self, like: ControllerDescription):
-        from twsbr.tuning.space import PdSpace
-
-        self.like = like
-        self._pd = PdSpace()
-        self.names = self._pd.names
-
-    @property
-    def n(self) -> int:
-        return len(self.names)
-
-    def describe(self, x) -> ControllerDescription:
-        """The exact FLC of one point."""
-        return pd_equivalent(self._pd.parameters(np.asarray(x, dtype=float)), self.like)
-
-    def parameters(self, x) -> dict:
-        return {**self._pd.parameters(np.asarray(x, dtype=float)), "structure": "pd-equivalent"}
-
-    def bank(self, X):
-        from twsbr.tuning.fixedbank import FixedFLCBank
-
-        return FixedFLCBank.from_descriptions([self.describe(x) for x in np.atleast_2d(X)])

@@ -16,10 +16,13 @@ The search, for a budget of ``T`` seconds (see :class:`SearchPlan`):
    (:meth:`FlcSpace.from_pd`), the same with the identified dead zone
    compensated by a steep surface near zero (:meth:`FlcSpace.from_pd_deadzone`),
    and points around the first;
-3. **verification**: the best FLC candidates (at most ``finalists``) are
-   re-scored in the firmware's fixed-point arithmetic; the best one's table
-   is compiled as ``twsbr lut`` compiles it and the closed loop is re-run
-   with that program; if it falls, the next finalist is tried.
+3. **verification**: the finalists -- the best FLC candidates, the
+   dead-zone seeds and the best PD as an exact Sugeno FLC
+   (:func:`twsbr.tuning.pdequiv.pd_equivalent`) -- are scored with the
+   reported cost (5 s search cost plus ``w_band`` x the worst-plant settle
+   term of 30 s runs) in the firmware's fixed-point arithmetic, on candidate
+   tables, then on the table compiled as ``twsbr lut`` compiles it; the
+   lowest-cost compiled finalist that keeps every robot up is the result.
 
 The linear phase runs the floating-point controller on exact tables; the
 nonlinear phase and the polish run the firmware's fixed-point arithmetic
