@@ -80,3 +80,11 @@ def test_every_file_carries_a_format_version(tmp_path, controller):
 
 def test_report_refuses_a_folder_without_a_model(tmp_path):
     _one_line_error(*run(["report", str(tmp_path)]), "model.json")
+
+
+def test_tune_refuses_a_model_of_a_hanging_robot(tmp_path):
+    hanging = tmp_path / "hanging.json"
+    hanging.write_text(json.dumps({"format": "twsbr.model", "version": 1, "params": {}, "orientation": "hanging",
+                                   "known": {"m": 0.75, "M": 0.08, "R": 0.035, "Jw": 4.9e-5}}))
+    _one_line_error(*run(["tune", str(hanging), "-o", str(tmp_path / "c.json")]), "hanging")
+    assert not (tmp_path / "c.json").exists()

@@ -134,6 +134,11 @@ class TuningModel:
         """Read a model-file payload (see the module docstring for the keys)."""
         if not isinstance(data, dict):
             raise FileFormatError(f"{source}: model payload must be an object")
+        orientation = data.get("orientation", "upright")
+        if orientation != "upright":
+            raise ParameterError(
+                f"{source}: this model was identified from a robot {orientation} (not balancing upright); "
+                "the upright balancing model needed for tuning could not be identified from it")
         values: dict = {}
         raw = data.get("params", {}) or {}
         if not isinstance(raw, dict):
