@@ -23,7 +23,7 @@ help:
 
 $(VENV)/.installed: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
-	$(PIP) install --quiet --upgrade pip
+	$(PIP) install --quiet --upgrade pip 'setuptools>=70.1' wheel
 	$(PIP) install --quiet -e '.[test]'
 	touch $@
 
