@@ -16,14 +16,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="folder with the artifacts of a run (model.json, controller.json, lut.json, firmware/)")
     parser.add_argument("--log", action="append", metavar="LOG",
                         help="the identification log(s) (default: those named in model.json)")
-    parser.add_argument("--seed", type=int, default=1, help="seed of the comparison simulations (default 1)")
     parser.add_argument("--json", action="store_true", help="print one JSON document")
 
 
 def run(args: argparse.Namespace) -> int:
     from twsbr.report import build_report
 
-    summary = build_report(args.outdir, logs=args.log, seed=args.seed, progress=progress)
+    summary = build_report(args.outdir, logs=args.log, progress=progress)
     if args.json:
         emit_json(summary)
     else:

@@ -7,7 +7,7 @@ Each step runs the very command a user would type (in-process, with
     twsbr tune model.json -o controller.json --seed S --budget B
     twsbr lut controller.json -o lut.json
     twsbr firmware lut.json -o firmware --robot robot.toml --build --verify
-    twsbr report OUTDIR
+    twsbr report OUTDIR --log LOG
 
 Every step prints one line of progress on stderr; the commands' own output
 goes to ``OUTDIR/demo.log``. The summary of every step is returned (and
@@ -176,7 +176,7 @@ def run_demo(out, *, dataset: str | None = None, budget: str = "60s", seed: int 
     budget : str
         Tuning wall-time budget, e.g. ``"60s"``.
     seed : int
-        Seed of tuning and of the comparison simulations: the same seed gives the same files.
+        Seed of the tuning (its ensemble, noise and search): the same seed gives the same files.
     firmware : bool
         Build the firmware and run the simavr check (needs the AVR toolchain).
     progress : callable
@@ -205,7 +205,7 @@ def run_demo(out, *, dataset: str | None = None, budget: str = "60s", seed: int 
                                             "--robot", str(robot), "--build", "--verify"])
             # The same command ran the processor-in-the-loop check: its own line.
             steps.record("simavr", 0.0, fw["verify"], line=_one_line("simavr", fw["verify"]))
-        report = steps.command("report", ["report", str(out), "--log", str(log), "--seed", str(seed)])
+        report = steps.command("report", ["report", str(out), "--log", str(log)])
     finally:
         steps.close()
     summary = {

@@ -223,7 +223,7 @@ def _firmware_section(outdir: Path, rep: Path) -> str:
     return "\n".join(parts)
 
 
-def build_report(outdir, *, logs=None, seed: int = 1, progress: Callable[[str], None] | None = None) -> dict:
+def build_report(outdir, *, logs=None, progress: Callable[[str], None] | None = None) -> dict:
     """Write ``OUTDIR/report/index.html`` from the artifacts in ``OUTDIR``.
 
     Parameters
@@ -232,8 +232,6 @@ def build_report(outdir, *, logs=None, seed: int = 1, progress: Callable[[str], 
         The run's folder; needs at least ``model.json``.
     logs : list of str, optional
         The identification logs (default: those recorded in ``model.json``).
-    seed : int
-        Reserved for sections that simulate (kept for a deterministic page).
     progress : callable, optional
         Receives one-line messages.
 
