@@ -124,37 +124,6 @@ class SearchSpace:
         """The start point (the start controller's coordinates)."""
         raise NotImplementedError
 
-    def from_pd_deadzone(self, pd: dict, dead: float, *, inner: float = 0.02) -> np.ndarray:
-        """The point that acts like the PD ``pd`` plus a dead-zone compensation of ``dead`` counts.
-
-        Only for a Sugeno FIS with tuned sets: the inner input sets are made
-        narrow (peak at ``inner`` of the universe) and the output constants
-        ``c_k = (D / S + a_k) / Ku`` with ``Ku = 1 + D / S`` so that along
-        each axis ``u_F ~ D sign + Kp theta`` (a PD with the firmware's dead
-        zone compensated, as the LQR baseline does, drawn as a fuzzy
-        surface). Otherwise the plain :meth:`from_pd` point.
-        """
-        fis = self.start.fis
-        if fis.kind != "sugeno" or "mfs" not in self.tune or dead <= 0:
-            return self.from_pd(pd)
-        S = self.start.full_scale
-        Dn = float(dead) / S
-        Ku = 1.0 + Dn
-        vals = {"Gp": Ku * pd["Kp"], "Gd": Ku * pd["Kd"], "Ku": Ku, "Ki": 0.0, "Kv": pd["Kv"], "Kx": pd["Kx"],
-                "tau": pd["tau"]}
-        x = [GAIN_BOUNDS[k].unit(vals[k]) for k in ("Gp", "Gd", "Ku", "Ki", "Kv", "Kx", "tau")]
-        for label, m in self._mf_vars:
-            pos = np.linspace(0.0, 1.0, m + 1)[1:]
-            pos[0] = inner
-            if label == "out":
-                pos = (Dn + pos) / (Dn + 1.0)
-            x += list(_peaks_unit(pos))
-        if "rules" in self.tune:
-            lo, hi = _RULE_INC
-            one = math.log(1.0 / lo) / math.log(hi / lo)
-            x += [one] * (self.sizes[0] // 2 + self.sizes[1] // 2)
-        return np.clip(np.array(x, dtype=float), 0.0, 1.0)
-
     def bank(self, X: np.ndarray):
         """A population controller for candidates ``X`` (P, n)."""
         raise NotImplementedError
