@@ -42,6 +42,19 @@ FIT_KEYS = {"theta_k1": ("theta", 1), "theta_k10": ("theta", 10), "theta_k40": (
             "omega_k10": ("omega", 10), "x_k40": ("x", 40)}
 
 
+def _window_params(result, obs_list, nuisance) -> dict:
+    """Physical and nuisance values the window simulation of these segments uses."""
+    params = result.params
+    nus = dict(result.nuisance_for(obs_list[0].log if obs_list else 0))
+    nus.update(nuisance or {})
+    P = {n: getattr(params, n) for n in ("l", "Jc", "Ku", "mu0", "mu1", "dead", "coulomb")}
+    P.update({"gyro_bias": nus.get("gyro_bias", 0.0), "accel_offset": nus.get("accel_offset", 0.0),
+              "imu_height": nus.get("imu_height", result.setup.imu_height or result.setup.imu_height_guess),
+              "filter_weight": nus.get("filter_weight", result.setup.filter_weight or
+                                       result.setup.filter_weight_guess)})
+    return P
+
+
 def nrmse_fit(y, yhat) -> float:
     """NRMSE fit [%] of ``yhat`` to ``y`` (both (N,) or (N, m); columns pooled)."""
     y = np.asarray(y, dtype=float)
@@ -199,13 +212,7 @@ def greybox_kstep(result: GreyBoxResult, obs_list, known: RobotParams, *, horizo
         segments' log; default: the estimate's (for its first log).
     """
     params = result.params
-    nus = dict(result.nuisance_for(obs_list[0].log if obs_list else 0))
-    nus.update(nuisance or {})
-    P = {n: getattr(params, n) for n in ("l", "Jc", "Ku", "mu0", "mu1", "dead", "coulomb")}
-    P.update({"gyro_bias": nus.get("gyro_bias", 0.0), "accel_offset": nus.get("accel_offset", 0.0),
-              "imu_height": nus.get("imu_height", result.setup.imu_height or result.setup.imu_height_guess),
-              "filter_weight": nus.get("filter_weight", result.setup.filter_weight or
-                                       result.setup.filter_weight_guess)})
+    P = _window_params(result, obs_list, nuisance)
     est = GreyBoxEstimator(params, setup=result.setup, substeps=result.substeps)
     est._sub = result.substeps
     wts = {c: 1.0 / max(s, 1e-12) for c, s in result.sigma.items()}
@@ -342,13 +349,7 @@ def greybox_residuals(result: GreyBoxResult, obs_list, known: RobotParams, *, nu
     from twsbr.sysid.greybox import make_windows
 
     params = result.params
-    nus = dict(result.nuisance_for(obs_list[0].log if obs_list else 0))
-    nus.update(nuisance or {})
-    P = {n: getattr(params, n) for n in ("l", "Jc", "Ku", "mu0", "mu1", "dead", "coulomb")}
-    P.update({"gyro_bias": nus.get("gyro_bias", 0.0), "accel_offset": nus.get("accel_offset", 0.0),
-              "imu_height": nus.get("imu_height", result.setup.imu_height or result.setup.imu_height_guess),
-              "filter_weight": nus.get("filter_weight", result.setup.filter_weight or
-                                       result.setup.filter_weight_guess)})
+    P = _window_params(result, obs_list, nuisance)
     dt = obs_list[0].dt
     L = max(int(round(result.window / dt)), 8)
     win = make_windows(obs_list, L)
