@@ -54,8 +54,12 @@ def test_pty_roundtrip_is_exact(tmp_path):
     dev.start()
     try:
         summary = Logger(url, excitation=spec, duration=4.0, boot_wait=0.2, status=None).run(tmp_path / "run.mcap")
+        # The logger's STOP is in the pty's buffer when run() returns; give the
+        # device thread time to read it before halting it.
+        saw_stop = _wait_command(dev, "stop")
     finally:
         dev.stop()
+    assert saw_stop, dev.commands
     assert summary.reason == "duration" and summary.exit_code == 0
     assert summary.frames == 800 and summary.lost == 0 and summary.frame_errors == 0
     assert summary.device_seconds == pytest.approx(4.0)
@@ -66,7 +70,6 @@ def test_pty_roundtrip_is_exact(tmp_path):
     # The device applied exactly the host's PRBS (bit-exact LFSR on both sides).
     assert [m["r"] for m in msgs] == spec.generate(800, 200).tolist()
     assert dev.commands[:3] == ["hello_request", "set", "start"] or dev.commands[0] in ("set", "hello_request")
-    assert "stop" in dev.commands
     # Metadata: HELLO, calibration, excitation, session, summary.
     for name in ("twsbr.hello", "twsbr.calibration", "twsbr.excitation", "twsbr.session", "twsbr.summary"):
         assert name in contents.metadata
@@ -232,6 +235,16 @@ def test_no_hello_is_a_clear_error(tmp_path, capsys):
 def _start_logger_subprocess(url, out, *extra):
     return subprocess.Popen([sys.executable, "-m", "twsbr.cli.log", "--port", url, "-o", str(out), "--boot-wait", "0.2",
                              "--quiet", *extra], env=_env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+
+def _wait_command(dev, name, timeout=10.0):
+    """True once the simulated device has received command ``name``."""
+    deadline = time.monotonic() + timeout
+    while name not in dev.commands:
+        if time.monotonic() > deadline:
+            return False
+        time.sleep(0.01)
+    return True
 
 
 def _wait_streaming(dev, frames, timeout=30.0):
