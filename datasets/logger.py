@@ -256,7 +256,10 @@ class Logger:
 
     # -- helpers --------------------------------------------------------------
     def _send(self, frame) -> None:
-        self.port.write(encode_frame(frame))
+        # A leading 0x00 (an empty frame, ignored by the device) ends whatever
+        # partial frame a previous session left in the device's receive
+        # buffer, so every command is heard even on a device that was not reset.
+        self.port.write(b"\x00" + encode_frame(frame))
         self.port.flush()
 
     def _wait_hello(self) -> Hello:

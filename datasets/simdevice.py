@@ -224,6 +224,8 @@ class SimulatedDevice:
         self.resets = 0
         self.commands: list[str] = []
         self.bytes_out = 0
+        #: Frames cut short because the host stopped reading (see :meth:`_write`).
+        self.tx_discarded = 0
         self.error: BaseException | None = None
         self._thread: threading.Thread | None = None
         self._halt = threading.Event()
@@ -251,7 +253,14 @@ class SimulatedDevice:
         return self.url
 
     def _write(self, data: bytes) -> bool:
-        """Write all of ``data``; False when the other side is gone (or stuck for 2 s)."""
+        """Write ``data``; False when the other side is gone.
+
+        When nobody has read for 2 s (the host stopped reading but the port is
+        still open), the rest of the frame is discarded, as the UNO's USB
+        bridge does, and counted in :attr:`tx_discarded`: the device carries
+        on and still reads the host's commands (a STOP sent after the host's
+        last read is then seen).
+        """
         view = memoryview(data)
         deadline = None
         while view:
@@ -268,7 +277,9 @@ class SimulatedDevice:
                 now = time.monotonic()
                 deadline = deadline or now + 2.0
                 if now > deadline:
-                    return False
+                    self.tx_discarded += 1
+                    self.bytes_out += len(data) - len(view)
+                    return True
                 fd = self._conn.fileno() if self._conn is not None else self._master
                 select.select([], [fd], [], 0.05)
             except OSError:
@@ -383,7 +394,7 @@ class SimulatedDevice:
         sim.reset()
         self._fields = self.excitation.to_fields(self.rate) if self.excitation is not None else ExcitationFields()
         gen = ExcitationGenerator(self._fields, self.rate)
-        deframer = Deframer()
+        deframer = Deframer(synced=True)  # like the firmware's receiver: clean at boot
         boot = 0
         tick = 0                 # control ticks since boot (seq, t_us)
         k = 0                    # excitation tick since START

@@ -99,6 +99,30 @@ def test_pty_roundtrip_is_exact(tmp_path):
     assert np.abs(df["theta"]).max() < 0.3 and np.abs(df["x"]).max() < 0.5
 
 
+def test_device_still_hears_stop_when_the_host_stops_reading():
+    """A host that stops reading fills the pty; the device still reads the STOP that follows."""
+    import serial
+
+    from twsbr.datasets.protocol import Start, Stop, encode_frame
+
+    dev = SimulatedDevice(rate=200, scenario=Scenario(seed=4))
+    url = dev.open_pty()
+    dev.start()
+    port = serial.serial_for_url(url, baudrate=115200, timeout=0)
+    try:
+        port.write(encode_frame(Start()))
+        deadline = time.monotonic() + 30
+        while dev.tx_discarded == 0 and time.monotonic() < deadline:  # nobody reads: the pty fills
+            time.sleep(0.05)
+        assert dev.tx_discarded > 0
+        port.write(encode_frame(Stop()))
+        assert _wait_command(dev, "stop"), dev.commands
+        assert dev.error is None
+    finally:
+        port.close()
+        dev.stop()
+
+
 def test_socket_transport(tmp_path):
     dev = SimulatedDevice(rate=200, scenario=Scenario(seed=1))
     url = dev.open_socket()
