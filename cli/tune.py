@@ -28,7 +28,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help='ensemble, e.g. "mass=+50%%,Ku=±20%%,ci" (default mass=+50%%,Ku=±20%%,ci=4); '
                              'q=0.9 minimizes a quantile instead of the worst case; none = nominal only')
     parser.add_argument("--scenarios", default=None, metavar="SPEC",
-                        help="search scenarios, e.g. tilt=0.1,tilt=0.3,push=0.08,noise=2 (default tilt=0.1,tilt=0.3,push=0.1)")
+                        help="search scenarios, e.g. tilt=0.1,tilt=0.3,push=0.08,noise=2 (default tilt=0.1,tilt=0.3,push=0.1,noise=2)")
     parser.add_argument("--budget", default="60s", metavar="TIME",
                         help="wall-time budget of the search, e.g. 60s or 2m (default 60s)")
     parser.add_argument("--optimizer", default="de", choices=("de", "cmaes"),

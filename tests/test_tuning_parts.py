@@ -33,7 +33,7 @@ def test_parse_scenarios():
     assert [s.kind for s in sc] == ["tilt", "tilt", "tilt", "tilt", "push", "push"]
     assert sc[2].value == pytest.approx(np.radians(6))
     assert [s.noise_seed for s in sc] == [0, 1, 0, 1, 0, 1]
-    assert parse_scenarios(None) == parse_scenarios("tilt=0.1,tilt=0.3,push=0.1")
+    assert parse_scenarios(None) == parse_scenarios("tilt=0.1,tilt=0.3,push=0.1,noise=2")
     for bad in ("tilt=abc", "wobble=1", "noise=2", "tilt=2.0", "tilt"):
         with pytest.raises(ParameterError):
             parse_scenarios(bad)
@@ -102,6 +102,8 @@ def test_cost_accumulator_terms_and_fall():
     assert c[1] > FALL_PENALTY * 1.49
     costs = np.array([[[1.0, 3.0], [2.0, 2.0], [5.0, 1.0]]])
     assert aggregate(costs, 1.0)[0] == 3.0
+    # The nominal plant's (plant 0's) own mean cost, weighted, on top of the worst plant's.
+    assert aggregate(costs, 1.0, 0.5)[0] == 3.0 + 0.5 * 2.0
 
 
 def test_band_and_settle_terms():

@@ -79,6 +79,10 @@ class CostSpec:
         Largest allowed fraction of ticks at full command.
     quantile : float
         Quantile of the per-plant costs (1.0: worst case).
+    w_nominal : float
+        Weight of the nominal plant's own cost added to the ensemble cost
+        (the settling target is a nominal-plant target; the worst plant alone
+        does not rank candidates on it).
     """
 
     w_itae: float = 20.0
@@ -93,6 +97,7 @@ class CostSpec:
     fall_angle: float = 0.6
     max_saturation: float = 0.05
     quantile: float = 1.0
+    w_nominal: float = 1.0
 
     def __post_init__(self):
         for f in fields(self):
@@ -195,7 +200,7 @@ class RunCostAccumulator:
         return self.fall_tick >= 0
 
 
-def aggregate(run_costs: np.ndarray, quantile: float = 1.0) -> np.ndarray:
+def aggregate(run_costs: np.ndarray, quantile: float = 1.0, w_nominal: float = 0.0) -> np.ndarray:
     """Ensemble cost of each candidate.
 
     Parameters
@@ -204,6 +209,8 @@ def aggregate(run_costs: np.ndarray, quantile: float = 1.0) -> np.ndarray:
         Cost of every candidate x plant x scenario run.
     quantile : float
         Quantile over the plants of the per-plant mean over scenarios (1: max).
+    w_nominal : float
+        Weight of the nominal plant's (plant 0's) mean cost added to it.
 
     Returns
     -------
@@ -211,5 +218,7 @@ def aggregate(run_costs: np.ndarray, quantile: float = 1.0) -> np.ndarray:
     """
     per_plant = run_costs.mean(axis=2)
     if quantile >= 1.0:
-        return per_plant.max(axis=1)
-    return np.quantile(per_plant, quantile, axis=1, method="higher")
+        ens = per_plant.max(axis=1)
+    else:
+        ens = np.quantile(per_plant, quantile, axis=1, method="higher")
+    return ens + w_nominal * per_plant[:, 0] if w_nominal else ens

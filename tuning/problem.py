@@ -103,4 +103,4 @@ class TuningProblem(EvaluationProblem):
 
     def evaluate(self, X: np.ndarray) -> np.ndarray:
         costs, _ = self.run_costs(X)
-        return aggregate(costs, self.cost.quantile)
+        return aggregate(costs, self.cost.quantile, self.cost.w_nominal)

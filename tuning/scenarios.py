@@ -27,11 +27,14 @@ from twsbr.plant.params import RobotParams
 
 __all__ = ["Scenario", "parse_scenarios", "initial_states", "push_velocity", "DEFAULT_SCENARIOS"]
 
-#: Default search scenarios: a small and a large initial tilt, and a push. The push makes the
-#: robot roll and the position loop bring it back within the horizon, so the command crosses
-#: the motors' dead zone, which a controller without dead-zone compensation does with a tilt
-#: spike (seen otherwise only in long runs).
-DEFAULT_SCENARIOS = "tilt=0.1,tilt=0.3,push=0.1"
+#: Default search scenarios: a small and a large initial tilt, and a push, each with two
+#: sensor-noise seeds. The push makes the robot roll and the position loop bring it back within
+#: the horizon, so the command crosses the motors' dead zone, which a controller without
+#: dead-zone compensation does with a tilt spike (seen otherwise only in long runs). Two noise
+#: seeds, not one: with one, the search fits that one noise realisation (a point that wins on it
+#: can be worse on any other, more so in the FLC's 19 dimensions than in the PD's 5); measured
+#: in docs/tuning.md.
+DEFAULT_SCENARIOS = "tilt=0.1,tilt=0.3,push=0.1,noise=2"
 
 
 @dataclass(frozen=True)
