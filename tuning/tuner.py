@@ -16,13 +16,16 @@ The search, for a budget of ``T`` seconds (see :class:`SearchPlan`):
    (:meth:`FlcSpace.from_pd`), the same with the identified dead zone
    compensated by a steep surface near zero (:meth:`FlcSpace.from_pd_deadzone`),
    and points around the first;
-3. **verification**: the finalists -- the best FLC candidates, the
-   dead-zone seeds and the best PD as an exact Sugeno FLC
-   (:func:`twsbr.tuning.pdequiv.pd_equivalent`) -- are scored with the
-   reported cost (5 s search cost plus ``w_band`` x the worst-plant settle
-   term of 30 s runs) in the firmware's fixed-point arithmetic, on candidate
-   tables, then on the table compiled as ``twsbr lut`` compiles it; the
-   lowest-cost compiled finalist that keeps every robot up is the result.
+3. **verification** (:mod:`twsbr.tuning.verify`): the finalists -- the
+   best FLC candidates, the dead-zone seeds and the best PD as an exact
+   Sugeno FLC (:func:`twsbr.tuning.pdequiv.pd_equivalent`) -- are ranked in
+   the firmware's fixed-point arithmetic on the search's noise (5 s search
+   cost, the hard constraints over 30 s runs, and ``w_band`` x the nominal
+   plant's settle term from the 0.1 rad target tilt); the best few are scored
+   with the **reported cost**, the same on held-out noise realisations,
+   then compiled as ``twsbr lut`` compiles them and scored again; the
+   lowest reported cost of a compiled finalist that keeps every robot up is
+   the result. The best PD's reported cost is scored the same way.
 
 The linear phase runs the floating-point controller on exact tables; the
 nonlinear phase and the polish run the firmware's fixed-point arithmetic
@@ -48,7 +51,7 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 
 import numpy as np
@@ -68,6 +71,7 @@ from twsbr.tuning.optimizers import Generation, StopSearch, compass_polish, make
 from twsbr.tuning.problem import MODELS, TuningProblem
 from twsbr.tuning.scenarios import Scenario, parse_scenarios
 from twsbr.tuning.space import TUNE_GROUPS, FlcSpace, PdSpace
+from twsbr.tuning.verify import DescriptionSpace, ProgramSpace, Verifier
 
 __all__ = ["COMPILE_SECONDS", "COST_MODEL", "SearchPlan", "StageResult", "TuneResult", "FlcTuner", "parse_budget", "resolve_start"]
 
@@ -242,16 +246,23 @@ class StageResult:
     x : tuple of float
         Best point (unit box).
     cost : float
-        Its ensemble cost (nonlinear model, search horizon).
+        Its reported cost (:mod:`twsbr.tuning.verify`): the mean over held-out
+        sensor-noise realisations of the search-horizon ensemble cost plus
+        ``w_band`` times the 30 s verification's settle terms;
+        ``cost = search_cost + verify_constraint + w_band * verify_band``.
     parameters : dict
         Named parameters of the best point.
     evaluations : int
     history : tuple of Generation
     search_cost : float
-        The ensemble cost over the search horizon.
+        The held-out mean of the ensemble cost over the search horizon.
     verify_band : float
-        Worst-plant fraction of the verification runs (30 s) spent outside the
-        settling band after ``t_band``; ``cost = search_cost + w_band * verify_band``.
+        The held-out mean of the nominal plant's settle term over the
+        verification horizon, from the 0.1 rad target tilt.
+    verify_constraint : float
+        The held-out mean of the hard constraints' penalties over the
+        verification horizon (0: every robot of the ensemble stays up within
+        the saturation bound).
     arithmetic : str
         How ``cost`` was scored: ``"fixed"`` (the firmware's fixed-point table
         arithmetic on the compiled table) or ``"float"`` (the PD's own float
@@ -260,6 +271,9 @@ class StageResult:
         PD only: the same cost of the PD's exact FLC equivalent
         (:func:`twsbr.tuning.pdequiv.pd_equivalent`), compiled and run in the
         firmware's fixed-point arithmetic like the tuned FLC (NaN if not scored).
+    tuning_cost : float
+        The search's own score of the point (its noise realisation, search
+        horizon; optimistic: the point was chosen on it).
     """
 
     name: str
@@ -270,14 +284,17 @@ class StageResult:
     history: tuple = ()
     search_cost: float = float("nan")
     verify_band: float = float("nan")
+    verify_constraint: float = float("nan")
     arithmetic: str = "float"
     fixed_cost: float = float("nan")
+    tuning_cost: float = float("nan")
 
     def to_dict(self) -> dict:
         return {"name": self.name, "x": list(self.x), "cost": self.cost, "parameters": self.parameters,
                 "evaluations": self.evaluations, "history": [g.to_dict() for g in self.history],
-                "search_cost": self.search_cost, "verify_band": self.verify_band, "arithmetic": self.arithmetic,
-                "fixed_cost": self.fixed_cost}
+                "search_cost": self.search_cost, "verify_band": self.verify_band,
+                "verify_constraint": self.verify_constraint, "arithmetic": self.arithmetic,
+                "fixed_cost": self.fixed_cost, "tuning_cost": self.tuning_cost}
 
     @classmethod
     def from_dict(cls, d: dict) -> "StageResult":
@@ -286,9 +303,9 @@ class StageResult:
                    history=tuple(Generation.from_dict(g) for g in d.get("history", ())),
                    search_cost=float(d.get("search_cost", float("nan"))),
                    verify_band=float(d.get("verify_band", float("nan"))),
+                   verify_constraint=_float(d.get("verify_constraint")),
                    arithmetic=str(d.get("arithmetic", "float")),
-                   fixed_cost=float(d.get("fixed_cost", float("nan")) if d.get("fixed_cost") is not None
-                                    else float("nan")))
+                   fixed_cost=_float(d.get("fixed_cost")), tuning_cost=_float(d.get("tuning_cost")))
 
 
 @dataclass(frozen=True)
@@ -300,11 +317,12 @@ class TuneResult:
     controller : ControllerDescription
         The tuned fuzzy controller.
     cost : float
-        Its ensemble cost in the firmware's fixed-point arithmetic with the compiled table:
-        the search-horizon cost plus ``w_band`` times the worst fraction of the 30 s
-        verification runs outside the settling band (``flc.search_cost``, ``flc.verify_band``).
+        Its reported cost (:mod:`twsbr.tuning.verify`) in the firmware's fixed-point
+        arithmetic with the compiled table: the held-out mean of the search-horizon
+        cost plus ``w_band`` times the 30 s verification's settle terms
+        (``flc.search_cost``, ``flc.verify_band``).
     start_cost : float
-        The start controller's cost (fixed-point, candidate table) on the same problem.
+        The start controller's reported cost (fixed-point, candidate table).
     program : FixedPointProgram
         The firmware program (compiled table and integer constants).
     lut_report : dict
@@ -313,7 +331,9 @@ class TuneResult:
         The best PD (same optimizer, cost, ensemble, scenarios).
     flc : StageResult
     finalists : tuple of dict
-        The finalists tried, best candidate first: candidate-table and compiled-table costs.
+        The finalists compiled, in the order tried (the PD equivalent last): their
+        search-noise rank key, held-out candidate-table cost, and held-out
+        compiled-table cost with its terms.
     ensemble : Ensemble
     scenarios : tuple of Scenario
     cost_spec : CostSpec
@@ -389,7 +409,7 @@ class FlcTuner:
     Parameters
     ----------
     start : str or ControllerDescription
-        ``"paper"``, ``"pd7x7"``, ``"sugeno7x7"``, a controller file, or a description.
+        ``"sugeno7x7"`` (default, as ``twsbr tune``), ``"pd7x7"``, ``"paper"``, a controller file, or a description.
     tune : sequence of str
         Groups of :data:`~twsbr.tuning.space.TUNE_GROUPS` to tune.
     against : sequence of str
@@ -417,6 +437,17 @@ class FlcTuner:
         Simulated seconds per run of the nonlinear search (the linear search uses 60 % of it).
     verify_horizon : float
         Simulated seconds of the finalists' re-runs (the paper's 30 s).
+    settle_runs : int
+        Noise realisations of the nominal plant's 30 s run from the 0.1 rad
+        target tilt in the verification (the settling target's term; 0: none).
+    verify_noise : int
+        Held-out sensor-noise realisations the reported cost (of the tuned FLC
+        and of the best PD alike) is averaged over (see :mod:`twsbr.tuning.verify`).
+    heldout_finalists : int
+        FLC finalists scored on the held-out noise before the table compile.
+    heldout_pd : int
+        PD candidates (the polished point and the best of the last
+        population) the PD stage's result is chosen from on the held-out noise.
     compiler : callable, optional
         ``compiler(description) -> (FixedPointProgram, report dict)``: how the
         final table is built. Default :func:`twsbr.tuning.final.compile_program`
@@ -425,10 +456,11 @@ class FlcTuner:
         Called with ``(stage, phase, generation, total, best, elapsed, remaining)``.
     """
 
-    def __init__(self, *, start="pd7x7", tune=("gains", "mfs"), against=MODELS, robust=None, scenarios=None,
+    def __init__(self, *, start="sugeno7x7", tune=("gains", "mfs"), against=MODELS, robust=None, scenarios=None,
                  budget="60s", plan: SearchPlan | None = None, seed: int = 1, workers: int | None = None,
                  executor=None, optimizer: str = "de", cost: CostSpec | None = None, horizon: float = 5.0,
-                 verify_horizon: float = 30.0, compiler=None, progress=None):
+                 verify_horizon: float = 30.0, settle_runs: int = 8, verify_noise: int = 3,
+                 heldout_finalists: int = 3, heldout_pd: int = 4, compiler=None, progress=None):
         self.start = start
         self.tune = tune
         self.against = against
@@ -444,6 +476,10 @@ class FlcTuner:
         self.horizon = horizon
         self.compiler = compiler
         self.verify_horizon = verify_horizon
+        self.settle_runs = settle_runs
+        self.verify_noise = verify_noise
+        self.heldout_finalists = heldout_finalists
+        self.heldout_pd = heldout_pd
         self.progress = progress
 
     # -- option handling --------------------------------------------------------
@@ -466,6 +502,11 @@ class FlcTuner:
             raise ParameterError(f"search horizon must be in [0.5, 60] s, got {self.horizon}")
         if not (math.isfinite(self.verify_horizon) and 1.0 <= self.verify_horizon <= 120):
             raise ParameterError(f"verification horizon must be in [1, 120] s, got {self.verify_horizon}")
+        for name, lo, hi in (("settle_runs", 0, 64), ("verify_noise", 1, 64), ("heldout_finalists", 1, 64),
+                             ("heldout_pd", 1, 64)):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, np.integer)) and not isinstance(v, bool) and lo <= v <= hi):
+                raise ParameterError(f"{name} must be an integer in [{lo}, {hi}], got {v!r}")
         cost = self.cost or CostSpec()
         cost = CostSpec.from_dict({**cost.to_dict(), "quantile": robust.quantile})
         return tune, against, robust, scen, cost
@@ -502,34 +543,42 @@ class FlcTuner:
         if executor is None and self.workers and int(self.workers) > 1:
             executor = own_pool = process_pool(int(self.workers))
         try:
-            stage, _ = self._stage("pd", pd_space, [pd_space.x0()], None, plan, against, common, lin_horizon,
-                                   model.linear(rate), lambda p: (lambda X: evaluate(p, X, executor=executor)),
-                                   lambda *a: None, int(self.seed))
-            band_spec = _band_spec(cost)
-            band = self._verify_band(pd_space, np.asarray(stage.x), common, band_spec, executor)
-            fixed = self._pd_fixed_cost(stage.parameters, start, common, band_spec, cost, executor)
+            stage, runners = self._stage("pd", pd_space, [pd_space.x0()], None, plan, against, common, lin_horizon,
+                                         model.linear(rate), lambda p: (lambda X: evaluate(p, X, executor=executor)),
+                                         lambda *a: None, int(self.seed))
+            verifier = self._verifier(common, executor)
+            stage, held = self._pick_pd(stage, runners, pd_space, verifier, common, executor)
+            fixed = self._pd_fixed_cost(stage.parameters, start, verifier)
         finally:
             if own_pool is not None:
                 own_pool.shutdown()
-        return StageResult(stage.name, stage.x, stage.cost + cost.w_band * band, stage.parameters,
-                           stage.evaluations, stage.history, search_cost=stage.cost, verify_band=band,
-                           arithmetic="float", fixed_cost=fixed)
+        return StageResult(stage.name, stage.x, held["cost"], stage.parameters,
+                           stage.evaluations, stage.history, search_cost=held["search"],
+                           verify_band=held["settle"], verify_constraint=held["constraint"], arithmetic="float",
+                           fixed_cost=fixed, tuning_cost=stage.cost)
 
-    def _pd_fixed_cost(self, pd_params, start, common, band_spec, cost, executor) -> float:
+    def _pick_pd(self, stage, runners, space, verifier, common, executor):
+        """The PD stage's result: the lowest reported cost on held-out noise among the polished point
+        and the best runners-up of the last population (the search's own noise flatters the point it
+        chose; of near-equal PDs on it, one can be robust and another fragile). Returns the stage with
+        that point (``cost``: its search-noise cost) and its held-out scores."""
+        cands = _unique_rows([np.asarray(stage.x, dtype=float)] + [np.asarray(r, dtype=float) for r in runners])
+        cands = np.vstack(cands[: int(self.heldout_pd)])
+        sc = verifier.score(space, cands)
+        i = int(np.argmin(sc.cost))  # a tie keeps the polished point
+        x = cands[i]
+        cost = stage.cost if i == 0 else float(evaluate(TuningProblem(space, model="nonlinear", horizon=self.horizon,
+                                                                      **common), x[None], executor=executor)[0])
+        return replace(stage, x=tuple(float(v) for v in x), cost=cost, parameters=space.parameters(x)), sc.at(i)
+
+    def _pd_fixed_cost(self, pd_params, start, verifier) -> float:
         """The reported cost of the PD's exact FLC equivalent, compiled, in fixed point."""
         program, _ = (self.compiler or compile_program)(pd_equivalent(pd_params, start))
-        space = _ProgramSpace(program)
-        short = TuningProblem(space, model="nonlinear", horizon=self.horizon, **common)
-        long = TuningProblem(space, model="nonlinear", horizon=self.verify_horizon, **{**common, "cost": band_spec})
-        c = float(evaluate(short, np.zeros((1, 1)), executor=executor)[0])
-        b = float(evaluate(long, np.zeros((1, 1)), executor=executor)[0])
-        return c + cost.w_band * b
+        return float(verifier.score(ProgramSpace([program]), np.zeros((1, 1))).cost[0])
 
-    def _verify_band(self, space, x, common, band_spec, executor) -> float:
-        """Worst-plant fraction outside the band over the verification horizon."""
-        problem = TuningProblem(space, model="nonlinear", horizon=self.verify_horizon,
-                                **{**common, "cost": band_spec})
-        return float(evaluate(problem, np.atleast_2d(x), executor=executor)[0])
+    def _verifier(self, common, executor) -> Verifier:
+        return Verifier(common=common, horizon=self.horizon, verify_horizon=self.verify_horizon,
+                        settle_runs=int(self.settle_runs), realisations=int(self.verify_noise), executor=executor)
 
     def fit(self, model) -> TuneResult:
         """Tune for an identified model.
@@ -593,8 +642,10 @@ class FlcTuner:
             return lambda X: evaluate(problem, X, executor=executor)
 
         try:
-            pd_stage, _ = self._stage("pd", pd_space, [pd_space.x0()], None, plan, against, common,
-                                      lin_horizon, lin_nominal, objective, make_cb, seed)
+            pd_stage, pd_runners = self._stage("pd", pd_space, [pd_space.x0()], None, plan, against, common,
+                                               lin_horizon, lin_nominal, objective, make_cb, seed)
+            verifier = self._verifier(common, executor)
+            pd_stage, pd_held = self._pick_pd(pd_stage, pd_runners, pd_space, verifier, common, executor)
             pd_params = pd_space.parameters(np.asarray(pd_stage.x))
             x_pd = flc_space.from_pd(pd_params)
             # The same PD with the identified dead zone compensated by a steep surface near zero.
@@ -603,93 +654,84 @@ class FlcTuner:
             flc_stage, runners = self._stage("flc", flc_space, starts, 0.08, plan, against,
                                              common, lin_horizon, lin_nominal, objective, make_cb, seed)
             # The finalists: the best FLC candidates, the dead-zone seeds, and the best PD itself as an
-            # exact Sugeno FLC (twsbr.tuning.pdequiv: the FLC's space contains the PD). Every finalist is
-            # scored with the reported cost -- the 5 s search cost plus w_band x the worst-plant fraction
-            # of the paper's 30 s outside the band (the search horizon cannot see slow events, like the
-            # position loop reversing the command through the dead zone) -- in the firmware's fixed-point
-            # arithmetic, first on candidate tables, then on the compiled table (what `twsbr lut` builds).
-            # Finalists are compiled in order of their candidate cost until one FLC finalist keeps every
-            # robot up (or the next one's candidate cost exceeds the best compiled cost), and the PD
-            # equivalent always; the lowest-cost compiled finalist is the result.
+            # exact Sugeno FLC (twsbr.tuning.pdequiv: the FLC's space contains the PD), all in the
+            # firmware's fixed-point arithmetic (twsbr.tuning.verify):
+            # 1. ranked on the search's own noise by the reported cost's terms: the 5 s search cost, the
+            #    30 s runs' hard constraints, and w_band x the nominal plant's 30 s settle term (the search
+            #    horizon cannot see slow events, like the position loop reversing the command through
+            #    the dead zone);
+            # 2. the best few FLC finalists scored with the reported cost, on held-out noise;
+            # 3. compiled as `twsbr lut` compiles them, in that order, and scored again, until one keeps
+            #    every robot up; the PD equivalent is compiled and scored in any case.
+            # The lowest reported cost (held-out noise, compiled table) wins.
             finals = _unique_rows([np.asarray(flc_stage.x)] + [np.asarray(x) for x in runners])[: plan.finalists]
             finals = _unique_rows(finals + seeds)
-            fixed_space = flc_space.with_arithmetic("fixed")
             pd_desc = pd_equivalent(pd_params, start)
             descs = [flc_space.describe(x) for x in finals] + [pd_desc, flc_space.describe(flc_space.x0())]
             i_pd = len(finals)
-            desc_space = _DescriptionSpace(descs)
-            fixed_problem = TuningProblem(desc_space, model="nonlinear", horizon=self.horizon, **common)
-            band_spec = _band_spec(cost)
-            long_problem = TuningProblem(desc_space, model="nonlinear", horizon=self.verify_horizon,
-                                         **{**common, "cost": band_spec})
+            desc_space = DescriptionSpace(descs)
             index = np.arange(len(descs), dtype=float)[:, None]
-            cand_costs = evaluate(fixed_problem, index, executor=executor)
-            start_cost = float(cand_costs[-1])
-            cand_costs = cand_costs[:-1]
-            long_costs = evaluate(long_problem, index[:-1], executor=executor)
-            key = cand_costs + cost.w_band * long_costs
-            order = [int(i) for i in np.argsort(key, kind="stable")]
+            ranked = verifier.ranking(desc_space, index)
+            key = ranked.cost[:-1]
+            top = [int(i) for i in np.argsort(key, kind="stable") if i != i_pd][: int(self.heldout_finalists)]
+            chosen = top + [len(descs) - 1]  # and the start controller
+            held = verifier.score(desc_space, index[chosen], constraint=ranked.constraint[chosen])
+            start_cost = float(held.cost[-1])
+            held_cost = {i: float(held.cost[j]) for j, i in enumerate(top)}
+            order = [top[j] for j in np.argsort(held.cost[:-1], kind="stable")]
             compiler = self.compiler or compile_program
-            chosen = None
-            finalists = []
-            # Compile in order of candidate cost until one FLC finalist keeps every robot up (a
-            # Mamdani table compile takes seconds), and the exact PD equivalent (5x5, fast) in any case.
-            verified = False
-            for i in order:
-                if verified and i != i_pd:
-                    continue
-                if chosen is not None and chosen[1] < FALL_PENALTY and key[i] > chosen[1]:
-                    break
-                program, lut_report = compiler(descs[i])
-                lut_report = _plain({k: v for k, v in lut_report.items() if k != "seconds"})
-                c = float(evaluate(_ProgramProblem(program, fixed_problem), np.zeros((1, 1)))[0])
-                band_i = float(evaluate(_ProgramProblem(program, long_problem), np.zeros((1, 1)))[0])
-                total = c + cost.w_band * band_i
-                finalists.append({"kind": "pd-equivalent" if i == i_pd else "flc",
-                                  "candidate_cost": float(cand_costs[i]), "long_band_cost": float(long_costs[i]),
-                                  "compiled_cost": c, "compiled_band": band_i, "cost": total,
-                                  "lut": {k: lut_report.get(k) for k in ("shape", "bytes", "max_error", "met")}})
-                if chosen is None or total < chosen[1]:
-                    chosen = (i, total, program, lut_report, c, band_i)
-                verified = verified or (c < FALL_PENALTY and i != i_pd)
-                if verified and any(f["kind"] == "pd-equivalent" for f in finalists):
-                    break
-            best_desc = descs[chosen[0]]
-            flc_total, flc_search, flc_band = chosen[1], chosen[4], chosen[5]
-            # The best PD as the firmware would run it (its exact FLC, compiled): the same arithmetic,
-            # cost, ensemble and scenarios as the FLC; the float PD's cost is reported next to it.
-            pd_fw = next((f for f in finalists if f["kind"] == "pd-equivalent"), None)
-            if pd_fw is None:
-                prog_pd, _ = compiler(pd_desc)
-                c_pd = float(evaluate(_ProgramProblem(prog_pd, fixed_problem), np.zeros((1, 1)))[0])
-                b_pd = float(evaluate(_ProgramProblem(prog_pd, long_problem), np.zeros((1, 1)))[0])
-            else:
-                c_pd, b_pd = pd_fw["compiled_cost"], pd_fw["compiled_band"]
-            pd_band = self._verify_band(pd_space, np.asarray(pd_stage.x), common, band_spec, executor)
+            # Compile the first FLC finalist and the PD equivalent and score both in one batch; the
+            # next FLC finalists only while the ones tried let a robot fall.
+            programs, scores = {}, {}
+            pending, rest = [order[0], i_pd], order[1:]
+            while pending:
+                for j in pending:
+                    program, report = compiler(descs[j])
+                    programs[j] = (program, _plain({k: v for k, v in report.items() if k != "seconds"}))
+                sc = verifier.score(ProgramSpace([programs[j][0] for j in pending]),
+                                    np.arange(len(pending), dtype=float)[:, None])
+                scores.update((j, sc.at(n)) for n, j in enumerate(pending))
+                flc_up = any(v["cost"] < FALL_PENALTY for j, v in scores.items() if j != i_pd)
+                pending = [rest.pop(0)] if rest and not flc_up else []
+            tried = [j for j in scores if j != i_pd] + [i_pd]
+            finalists = [{"kind": "pd-equivalent" if j == i_pd else "flc", "search_noise_cost": float(key[j]),
+                          "candidate_cost": held_cost.get(j), "cost": scores[j]["cost"],
+                          "search_cost": scores[j]["search"], "constraint": scores[j]["constraint"],
+                          "settle": scores[j]["settle"],
+                          "lut": {k: programs[j][1].get(k) for k in ("shape", "bytes", "max_error", "met")}}
+                         for j in tried]
+            i_best = min(tried, key=lambda j: (scores[j]["cost"], j == i_pd))  # a tie goes to the FLC
+            best_sc = scores[i_best]
+            flc_total = best_sc["cost"]
+            best_program, best_lut = programs[i_best]
+            pd_fw = finalists[-1]
+            best_desc = descs[i_best]
         finally:
             if own_pool is not None:
                 own_pool.shutdown()
-        if chosen[0] == i_pd:
+        if i_best == i_pd:
             best_x, best_params = None, {**pd_params, "structure": "pd-equivalent"}
         else:
-            best_x = finals[chosen[0]]
+            best_x = finals[i_best]
             best_params = flc_space.parameters(best_x)
         desc = best_desc.replace(name="tuned", notes=f"twsbr tune: start {getattr(start, 'name', start)}, "
                                                      f"tune {','.join(tune)}, seed {seed}"
                                                      + (" (the best PD as an exact FLC)" if best_x is None else ""))
         flc_stage = StageResult(flc_stage.name, tuple(float(v) for v in best_x) if best_x is not None else (),
                                 flc_total, best_params, flc_stage.evaluations, flc_stage.history,
-                                search_cost=flc_search, verify_band=flc_band, arithmetic="fixed",
-                                fixed_cost=flc_total)
-        pd_stage = StageResult(pd_stage.name, pd_stage.x, pd_stage.cost + cost.w_band * pd_band, pd_params,
-                               pd_stage.evaluations, pd_stage.history, search_cost=pd_stage.cost,
-                               verify_band=pd_band, arithmetic="float",
-                               fixed_cost=c_pd + cost.w_band * b_pd)
+                                search_cost=best_sc["search"], verify_band=best_sc["settle"],
+                                verify_constraint=best_sc["constraint"],
+                                arithmetic="fixed", fixed_cost=flc_total, tuning_cost=flc_stage.cost)
+        pd_stage = StageResult(pd_stage.name, pd_stage.x, pd_held["cost"], pd_params,
+                               pd_stage.evaluations, pd_stage.history, search_cost=pd_held["search"],
+                               verify_band=pd_held["settle"], verify_constraint=pd_held["constraint"],
+                               arithmetic="float",
+                               fixed_cost=pd_fw["cost"], tuning_cost=pd_stage.cost)
         options = {"start": getattr(start, "name", str(self.start)), "tune": list(tune), "against": list(against),
                    "robust": robust.to_dict(), "seed": seed, "optimizer": self.optimizer, "horizon": self.horizon,
                    "budget_seconds": budget_s}
-        return TuneResult(controller=desc, cost=flc_total, start_cost=start_cost, program=chosen[2],
-                          lut_report=chosen[3], pd=pd_stage, flc=flc_stage,
+        return TuneResult(controller=desc, cost=flc_total, start_cost=start_cost, program=best_program,
+                          lut_report=best_lut, pd=pd_stage, flc=flc_stage,
                           finalists=tuple(finalists), ensemble=ens, scenarios=scen,
                           cost_spec=cost, plan=plan, options=options, truncated=state["truncated"],
                           seconds=time.perf_counter() - t0)
@@ -740,14 +782,6 @@ class FlcTuner:
         return result, runners[:8]
 
 
-def _band_spec(cost: CostSpec) -> CostSpec:
-    """The verification's band term alone, of weight 1: the settle term (time from ``t_band`` to the
-    last tick outside the band, as a fraction of the horizon after ``t_band``): the target is to
-    settle *and stay*, so one late excursion costs all the time before it."""
-    return CostSpec.from_dict({**cost.to_dict(), "w_itae": 0.0, "w_ise": 0.0, "w_effort": 0.0, "w_chatter": 0.0,
-                               "w_x": 0.0, "w_band": 0.0, "w_settle": 1.0})
-
-
 def _plain(obj):
     """JSON-plain copy: tuples -> lists, numpy scalars -> Python, non-finite floats -> None."""
     if isinstance(obj, dict):
@@ -763,42 +797,14 @@ def _plain(obj):
     return obj
 
 
+def _float(v) -> float:
+    """``v`` as a float; None (a non-finite value in JSON) as NaN."""
+    return float("nan") if v is None else float(v)
+
+
 def _unique_rows(rows):
     out = []
     for r in rows:
         if not any(np.array_equal(r, o) for o in out):
             out.append(r)
     return out
-
-
-class _DescriptionSpace:
-    """A space whose one coordinate indexes a list of descriptions (fixed-point candidate tables)."""
-
-    n = 1
-
-    def __init__(self, descs):
-        self.descs = list(descs)
-
-    def bank(self, X):
-        from twsbr.tuning.fixedbank import FixedFLCBank
-
-        idx = np.rint(np.atleast_2d(X)[:, 0]).astype(int)
-        return FixedFLCBank.from_descriptions([self.descs[i] for i in idx])
-
-
-class _ProgramSpace:
-    """A one-point "space" whose controller is a fixed firmware program."""
-
-    n = 1
-
-    def __init__(self, program):
-        self.program = program
-
-    def bank(self, X):
-        return firmware_controller([self.program] * len(np.atleast_2d(X)))
-
-
-def _ProgramProblem(program, like: TuningProblem) -> TuningProblem:
-    """``like`` with the controller replaced by ``program``."""
-    return TuningProblem(_ProgramSpace(program), like.plants, like.scenarios, model=like.model,
-                         horizon=like.horizon, cost=like.cost, sensors=like.sensors, seed=like.seed, rate=like.rate)
