@@ -64,7 +64,7 @@ from twsbr.fuzzy.fixed_point import FixedPointProgram
 from twsbr.tuning.cost import FALL_PENALTY, CostSpec
 from twsbr.tuning.ensemble import Ensemble, RobustSpec, build_ensemble, parse_robust
 from twsbr.tuning.executor import evaluate, process_pool
-from twsbr.tuning.final import compile_program, firmware_controller
+from twsbr.tuning.final import compile_program
 from twsbr.tuning.modelfile import TuningModel, load_model
 from twsbr.tuning.pdequiv import pd_equivalent
 from twsbr.tuning.optimizers import Generation, StopSearch, compass_polish, make_optimizer
@@ -246,9 +246,9 @@ class StageResult:
     x : tuple of float
         Best point (unit box).
     cost : float
-        Its reported cost (:mod:`twsbr.tuning.verify`): the mean over held-out
-        sensor-noise realisations of the search-horizon ensemble cost plus
-        ``w_band`` times the 30 s verification's settle terms;
+        Its reported cost (:mod:`twsbr.tuning.verify`): the search-horizon
+        ensemble cost and the nominal plant's 30 s settle term on held-out
+        sensor noise, plus the hard constraints over 30 s runs;
         ``cost = search_cost + verify_constraint + w_band * verify_band``.
     parameters : dict
         Named parameters of the best point.
@@ -260,9 +260,9 @@ class StageResult:
         The held-out mean of the nominal plant's settle term over the
         verification horizon, from the 0.1 rad target tilt.
     verify_constraint : float
-        The held-out mean of the hard constraints' penalties over the
-        verification horizon (0: every robot of the ensemble stays up within
-        the saturation bound).
+        The hard constraints' penalties over the verification horizon, on the
+        search's noise (0: every robot of the ensemble stays up within the
+        saturation bound).
     arithmetic : str
         How ``cost`` was scored: ``"fixed"`` (the firmware's fixed-point table
         arithmetic on the compiled table) or ``"float"`` (the PD's own float
@@ -318,9 +318,8 @@ class TuneResult:
         The tuned fuzzy controller.
     cost : float
         Its reported cost (:mod:`twsbr.tuning.verify`) in the firmware's fixed-point
-        arithmetic with the compiled table: the held-out mean of the search-horizon
-        cost plus ``w_band`` times the 30 s verification's settle terms
-        (``flc.search_cost``, ``flc.verify_band``).
+        arithmetic with the compiled table (``flc.search_cost + flc.verify_constraint
+        + w_band * flc.verify_band``).
     start_cost : float
         The start controller's reported cost (fixed-point, candidate table).
     program : FixedPointProgram
