@@ -29,7 +29,10 @@ search's default weight is 0.
 
 The per-plant cost is the mean over the scenarios (and noise seeds); the
 ensemble cost is the worst case or a high quantile over the plants
-(:attr:`CostSpec.quantile`, from the ``--robust`` option).
+(:attr:`CostSpec.quantile`, from the ``--robust`` option), plus
+:attr:`CostSpec.w_nominal` times the nominal plant's own cost (the settling
+target is the nominal robot's; the worst plant alone does not rank
+candidates on it).
 """
 
 from __future__ import annotations
