@@ -65,13 +65,14 @@ from twsbr.tuning.cost import FALL_PENALTY, CostSpec
 from twsbr.tuning.ensemble import Ensemble, RobustSpec, build_ensemble, parse_robust
 from twsbr.tuning.executor import evaluate, process_pool
 from twsbr.tuning.final import compile_program
+from twsbr.tuning.fixedbank import candidate_program
 from twsbr.tuning.modelfile import TuningModel, load_model
 from twsbr.tuning.pdequiv import pd_equivalent
 from twsbr.tuning.optimizers import Generation, StopSearch, compass_polish, make_optimizer
 from twsbr.tuning.problem import MODELS, TuningProblem
 from twsbr.tuning.scenarios import Scenario, parse_scenarios
 from twsbr.tuning.space import TUNE_GROUPS, FlcSpace, PdSpace
-from twsbr.tuning.verify import DescriptionSpace, ProgramSpace, Verifier
+from twsbr.tuning.verify import ProgramSpace, Verifier
 
 __all__ = ["COMPILE_SECONDS", "COST_MODEL", "SearchPlan", "StageResult", "TuneResult", "FlcTuner", "parse_budget", "resolve_start"]
 
@@ -668,7 +669,7 @@ class FlcTuner:
             pd_desc = pd_equivalent(pd_params, start)
             descs = [flc_space.describe(x) for x in finals] + [pd_desc, flc_space.describe(flc_space.x0())]
             i_pd = len(finals)
-            desc_space = DescriptionSpace(descs)
+            desc_space = ProgramSpace([candidate_program(d) for d in descs])  # fixed-point candidate tables
             index = np.arange(len(descs), dtype=float)[:, None]
             ranked = verifier.ranking(desc_space, index)
             key = ranked.cost[:-1]

@@ -45,8 +45,7 @@ from twsbr.tuning.final import firmware_controller
 from twsbr.tuning.problem import TuningProblem
 from twsbr.tuning.scenarios import Scenario
 
-__all__ = ["SETTLE_TARGET", "Score", "Verifier", "settle_spec", "constraint_spec", "heldout_seed",
-           "DescriptionSpace", "ProgramSpace"]
+__all__ = ["SETTLE_TARGET", "Score", "Verifier", "settle_spec", "constraint_spec", "heldout_seed", "ProgramSpace"]
 
 #: The settling target's run: the nominal plant released at 0.1 rad.
 SETTLE_TARGET = Scenario("tilt", 0.1)
@@ -171,23 +170,13 @@ class Verifier:
                            constraint=constraint)
 
 
-class DescriptionSpace:
-    """A space whose one coordinate indexes a list of descriptions (fixed-point candidate tables)."""
-
-    n = 1
-
-    def __init__(self, descs):
-        self.descs = list(descs)
-
-    def bank(self, X):
-        from twsbr.tuning.fixedbank import FixedFLCBank
-
-        idx = np.rint(np.atleast_2d(X)[:, 0]).astype(int)
-        return FixedFLCBank.from_descriptions([self.descs[i] for i in idx])
-
-
 class ProgramSpace:
-    """A space whose one coordinate indexes a list of firmware programs (compiled tables)."""
+    """A space whose one coordinate indexes a list of firmware programs.
+
+    The programs are compiled tables, or candidate tables
+    (:func:`twsbr.tuning.fixedbank.candidate_program`), built once for every
+    evaluation of the space.
+    """
 
     n = 1
 
