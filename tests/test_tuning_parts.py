@@ -180,6 +180,18 @@ def test_pd_space_and_from_pd():
     assert d.pd_term(0.002, 0.0) == pytest.approx(900 * 0.002, rel=1e-3)
     assert d.pd_term(0.0, 0.05) == pytest.approx(45 * 0.05, rel=1e-3)
     assert GAIN_BOUNDS["Gp"].value(GAIN_BOUNDS["Gp"].unit(1234.0)) == pytest.approx(1234.0)
+    # With width 2 the sugeno7x7 start is the PD while each term is within 2 x 255 counts,
+    # e.g. a large tilt braked by a large rate of the other sign (width 1 clips each term first).
+    pd = {"Kp": 1500.0, "Kd": 75.0, "Kv": 1500.0, "Kx": 40.0, "tau": 0.025}
+    d2, d1 = (flc.describe(flc.from_pd(pd, width=w)) for w in (2.0, 1.0))
+    th, om = np.array([0.3, 0.25, 0.1, -0.2]), np.array([-5.0, -4.0, 1.0, 3.0])
+    u_pd = pd["Kp"] * th + pd["Kd"] * om
+    inside = np.abs(u_pd) <= 255
+    assert inside.all()
+    np.testing.assert_allclose(d2.pd_term(th, om), u_pd, rtol=2e-3, atol=0.5)
+    assert np.max(np.abs(d1.pd_term(th, om) - u_pd)) > 50
+    with pytest.raises(ParameterError):
+        flc.from_pd(pd, width=0.5)
 
 
 # -- exact tables and population controllers ------------------------------------------

@@ -225,7 +225,7 @@ class FlcSpace(SearchSpace):
             if self.n_out % 2 == 0 or (fis.kind == "mamdani" and _sym_positive_peaks(fis.output) is None):
                 raise ParameterError("--tune mfs needs a symmetric output partition with an odd number of sets")
             self._mf_vars.append(("out", m))
-            names += [f"out.d{i + 1}" for i in range(m)] + [f"out.slack"]
+            names += [f"out.d{i + 1}" for i in range(m)] + ["out.slack"]
         if "rules" in self.tune:
             if fis.rule_table() is None:
                 raise ParameterError("--tune rules needs a full rule table (one AND rule per cell)")
@@ -299,12 +299,23 @@ class FlcSpace(SearchSpace):
             x += [one] * (self.sizes[0] // 2 + self.sizes[1] // 2)
         return np.clip(np.array(x, dtype=float), 0.0, 1.0)
 
-    def from_pd(self, pd: dict) -> np.ndarray:
+    def from_pd(self, pd: dict, *, width: float = 2.0) -> np.ndarray:
         """The point whose small-signal behaviour is the PD ``pd`` (``Kp, Kd, Kv, Kx, tau``).
 
-        The start's sets and rules are kept; the slopes are divided by the
-        FIS's slopes at the origin so that ``u`` matches the PD near upright.
+        The start's sets and rules are kept; the input gains are the PD's
+        divided by ``width`` and by the FIS's slopes at the origin, and
+        ``Ku = width`` (the slopes ``Gp``, ``Gd`` are the PD's over the FIS's),
+        so that ``u`` matches the PD near upright and each
+        input saturates only where its PD term alone exceeds ``width`` x the
+        PWM limit. With the default 2 (as :func:`twsbr.tuning.pdequiv.pd_equivalent`),
+        the ``sugeno7x7`` start (table ``clip(p_i + p_j)``, exactly bilinear)
+        *is* the PD up to the output saturation while each term is within
+        2 x 255 counts; with 1, two large terms of opposite sign were each
+        clipped at 255 first (measured on the added_mass model: 0.214 against
+        the PD's 0.192, docs/tuning.md).
         """
+        if not (np.isfinite(width) and 1.0 <= width <= GAIN_BOUNDS["Ku"].hi):
+            raise ParameterError(f"from_pd width must be in [1, {GAIN_BOUNDS['Ku'].hi}], got {width}")
         x = self.x0().copy()
         fis = self.describe(x).fis
         h = 1e-3
@@ -314,8 +325,9 @@ class FlcSpace(SearchSpace):
                                                                              np.array([-h]))[0]) / (2 * h)
         sx = sx if sx > 1e-6 else 1.0
         sy = sy if sy > 1e-6 else 1.0
-        vals = {"Gp": pd["Kp"] / sx, "Gd": pd["Kd"] / sy, "Ku": 1.0, "Ki": 0.0, "Kv": pd["Kv"], "Kx": pd["Kx"],
-                "tau": pd["tau"]}
+        # Gp, Gd are the small-signal slopes Ku Kp, Ku Kd (the description's Kp is Gp / Ku).
+        vals = {"Gp": pd["Kp"] / sx, "Gd": pd["Kd"] / sy, "Ku": float(width), "Ki": 0.0, "Kv": pd["Kv"],
+                "Kx": pd["Kx"], "tau": pd["tau"]}
         for i, k in enumerate(("Gp", "Gd", "Ku", "Ki", "Kv", "Kx", "tau")):
             x[i] = GAIN_BOUNDS[k].unit(vals[k])
         return x
