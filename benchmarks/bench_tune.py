@@ -2,13 +2,17 @@
 
 Workload (the tuning issue's speed target): gains + membership functions of
 the default (sugeno7x7) FLC, an ensemble of 8 plants (nominal, +50 % mass,
-Ku -20 %/+20 %, 4 confidence-region samples) x 2 scenarios (tilt 0.1 and
-0.3 rad), 5 s horizons at 200 Hz; the nonlinear phase and the polish run the
+Ku -20 %/+20 %, 4 confidence-region samples) x 6 runs (tilts 0.1 and 0.3 rad
+and a push, two noise seeds each), 5 s horizons at 200 Hz; the refinement runs the
 firmware's fixed-point table arithmetic; the final table is compiled and
 verified. Prints the wall time, the simulated runs per second (runs of the
 search horizon), and, for reference, the throughput of one bare plant
 simulation batch measured in the same process (peer:
 ``twsbr.plant.simulate.simulate`` with the plant's PD baseline).
+
+It also measures the generation time per model (one generation of P
+candidates, ``steps * (a + b * P * runs)`` seconds, fitted over P = 4..48) and
+prints it next to the tuner's fixed cost model (``COST_MODEL``).
 
     python benchmarks/bench_tune.py [--budget 50s] [--compare-optimizers]
 """
@@ -34,6 +38,41 @@ def _runs(result) -> int:
     """Simulated runs of the search (candidates x plants x scenarios, all phases)."""
     m = len(result.ensemble) * len(result.scenarios)
     return (result.pd.evaluations + result.flc.evaluations) * m
+
+
+def _measure_cost_model(model) -> dict:
+    """Fitted (a, b) of one generation, per model: the PD on the linear model, the FLC in fixed point."""
+    from twsbr.tuning.ensemble import build_ensemble, parse_robust
+    from twsbr.tuning.problem import TuningProblem
+    from twsbr.tuning.scenarios import parse_scenarios
+    from twsbr.tuning.space import FlcSpace, PdSpace
+    from twsbr.fuzzy.presets import preset
+
+    ens = build_ensemble(model, parse_robust(None), seed=1)
+    scen = parse_scenarios(None)
+    runs = len(ens) * len(scen)
+    flc = FlcSpace(preset("sugeno7x7"), tune=("gains", "mfs"))
+    rng = np.random.default_rng(0)
+    out = {}
+    for name, space, horizon, x0 in (("linear", PdSpace(), 3.0, PdSpace().x0()),
+                                     ("nonlinear", flc.with_arithmetic("fixed"), 5.0, flc.x0())):
+        problem = TuningProblem(space, plants=ens.params, scenarios=scen, model=name, horizon=horizon,
+                                sensors=model.sensors, linear_nominal=model.linear(200.0) if name == "linear" else None)
+        rows, times = [], []
+        for P in (4, 12, 24, 48):
+            X = np.clip(x0 + 0.02 * rng.standard_normal((P, space.n)), 0.0, 1.0)
+            problem.evaluate(X[:2])
+            best = min(_timed(problem.evaluate, X) for _ in range(2))
+            rows.append([problem.steps, problem.steps * P * runs])
+            times.append(best)
+        out[name] = tuple(float(v) for v in np.linalg.lstsq(np.array(rows, float), np.array(times), rcond=None)[0])
+    return out
+
+
+def _timed(f, *a) -> float:
+    t0 = time.perf_counter()
+    f(*a)
+    return time.perf_counter() - t0
 
 
 def main(argv=None) -> int:
@@ -69,7 +108,11 @@ def main(argv=None) -> int:
               f"start {r.start_cost:.5f}; table {r.lut_report.get('shape')} {r.lut_report.get('bytes')} B")
         if wall > 60.0:
             print(f"[{opt}] NOTE: above the 60 s target (load average {os.getloadavg()[0]:.2f})")
-    print(f"cost model constants: {COST_MODEL}")
+    print(f"cost model constants (a [s/tick], b [s/run tick], c [s/candidate]): {COST_MODEL}")
+    for name, (a, b) in _measure_cost_model(model).items():
+        ma, mb, _ = COST_MODEL[name]
+        print(f"measured {name}: a {a:.2e} s/tick, b {b:.2e} s/run tick "
+              f"(cost model / measured: a {ma / a:.1f}x, b {mb / b:.1f}x)")
     return 0
 
 

@@ -32,7 +32,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--budget", default="60s", metavar="TIME",
                         help="wall-time budget of the search, e.g. 60s or 2m (default 60s)")
     parser.add_argument("--optimizer", default="de", choices=("de", "cmaes"),
-                        help="global optimizer (default de, see docs/tuning.md)")
+                        help="optimizer of the global search (default de; the refinement is CMA-ES; "
+                             "see docs/tuning.md)")
     parser.add_argument("--horizon", type=float, default=5.0, metavar="S",
                         help="simulated seconds per search run (default 5)")
     parser.add_argument("--seed", type=int, default=1, help="seed of the search and the noise (default 1)")

@@ -11,7 +11,7 @@ point) -- on the identified model *and* on the dataset's ground-truth robot:
 - it recovers from the largest initial tilt at which the best PD still recovers;
 - its cost is no higher than the best PD found with the same budget.
 
-The datasets run in two worker processes (about 2 minutes on 2 quiet cores).
+The datasets run in two worker processes (about 3.5 minutes on 2 quiet cores).
 """
 
 from __future__ import annotations
@@ -129,11 +129,12 @@ def test_recovers_where_the_best_pd_recovers(outcomes, name, robot):
     assert o["flc_recovers_at_pd_max"], o
 
 
-# OPEN (tuning issue): the reported costs are held-out estimates (twsbr.tuning.verify), and on
-# some datasets the tuned FLC and the PD searched with the whole budget are within the
-# estimates' spread of each other (validation in the last run: FLC 0.2212, which is the PD
-# stage's exact FLC equivalent, against 0.2126). The test still runs and reports the costs;
-# it is not counted as met. See the tuning issue's closing note.
+# OPEN (tuning issue): the PD baseline is the same search with the refinement in the PD space
+# (twsbr.tuning.refine). Where the global search's PD leaves the band late (prbs, validation) the
+# tuned FLC is well below it; where that PD is already good, the 5-dimensional PD refinement ends
+# slightly below the 19-dimensional FLC refinement in the same generations (last run: multisine
+# FLC 0.2078 against 0.2027 / 0.2054 fixed; added_mass 0.1825 against 0.1805 / 0.1865). The test
+# still runs and reports the costs; it is not counted as met. See the tuning issue's closing note.
 @pytest.mark.xfail(strict=False, reason="open: the tuned FLC's cost is not always below the full-budget PD's")
 @pytest.mark.parametrize("name", _datasets())
 def test_cost_no_higher_than_best_pd_with_the_same_budget(outcomes, name):

@@ -13,8 +13,7 @@ from twsbr.plant import RobotParams
 from twsbr.tuning.modelfile import TuningModel, save_model
 from twsbr.tuning.tuner import COST_MODEL, FlcTuner, SearchPlan, TuneResult, parse_budget
 
-SMALL = SearchPlan(popsize=6, pd_linear=2, pd_nonlinear=1, pd_polish=1, flc_linear=2, flc_nonlinear=1,
-                   flc_polish=1, finalists=2)
+SMALL = SearchPlan(popsize=6, pd_linear=2, pd_nonlinear=1, pd_polish=1, refine=2, finalists=2)
 OPTS = dict(start="sugeno7x7", robust="mass=+50%,ci=1", scenarios="tilt=0.1,tilt=0.2", horizon=1.5, plan=SMALL)
 
 
@@ -49,7 +48,7 @@ def test_result_contents_and_round_trip(small_result):
     assert r.cost < 1000 and np.isfinite(r.pd.cost)          # stays up in every run
     assert r.lut_report["exact"] and r.lut_report["met"]      # Sugeno: exact table
     phases = {g.phase for g in r.history}
-    assert {"pd/linear", "pd/nonlinear", "pd/polish", "flc/linear", "flc/nonlinear", "flc/polish"} <= phases
+    assert {"pd/linear", "pd/nonlinear", "pd/polish", "flc/refine"} <= phases
     d = json.loads(json.dumps(r.to_dict()))
     back = TuneResult.from_dict(d)
     assert back.to_dict() == r.to_dict()
@@ -60,7 +59,7 @@ def test_budget_becomes_a_fixed_plan():
     kw = dict(runs=16, steps_linear=600, steps_nonlinear=1000, n_pd=5, n_flc=19)
     a = SearchPlan.from_budget(60.0, **kw)
     assert a == SearchPlan.from_budget(60.0, **kw)
-    assert SearchPlan.from_budget(120.0, **kw).flc_nonlinear > a.flc_nonlinear
+    assert SearchPlan.from_budget(120.0, **kw).refine > a.refine
     assert a.estimate(**kw) <= 60.0 * 1.05
     assert parse_budget("2m") == 120.0 and parse_budget("45s") == 45.0 and parse_budget(30) == 30.0
     for bad in ("-1s", "soon", "0"):

@@ -100,6 +100,9 @@ class OptimizeResult:
     population : ndarray, shape (P, n)
         The final population, best first (for a follow-up search).
     population_costs : ndarray, shape (P,)
+    mean : ndarray, shape (n,) or None
+        CMA-ES: the search distribution's final mean (under a noisy
+        objective, the estimate of the optimum; ``x`` is the luckiest draw).
     """
 
     x: np.ndarray
@@ -108,6 +111,7 @@ class OptimizeResult:
     history: tuple = ()
     population: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))
     population_costs: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    mean: np.ndarray | None = None
 
 
 class _Tracker:
@@ -304,7 +308,7 @@ class CMAES(Optimizer):
             except StopSearch:
                 return OptimizeResult(x=track.best_x, cost=track.best, evaluations=track.evaluations,
                                       history=tuple(track.history), population=starts,
-                                      population_costs=np.full(len(starts), track.best))
+                                      population_costs=np.full(len(starts), track.best), mean=track.best_x)
             mean = starts[int(np.argmin(f0))].copy()
         else:
             mean = np.full(n, 0.5)
@@ -342,7 +346,8 @@ class CMAES(Optimizer):
             evals, B = np.linalg.eigh(C)
             D = np.sqrt(np.maximum(evals, 1e-20))
         return OptimizeResult(x=track.best_x, cost=track.best, evaluations=track.evaluations,
-                              history=tuple(track.history), population=last_pop, population_costs=last_f)
+                              history=tuple(track.history), population=last_pop, population_costs=last_f,
+                              mean=np.clip(mean, 0.0, 1.0))
 
 
 def _mirror(X: np.ndarray) -> np.ndarray:

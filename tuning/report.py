@@ -141,13 +141,16 @@ def _history_plot(result) -> str:
     for stage in (result.pd, result.flc):
         phases: dict = {}
         for g in stage.history:
-            phases.setdefault(g.phase, []).append(g.best)
+            # The refinement draws new noise every generation: its best-so-far is the luckiest
+            # draw, so it is drawn as each generation's median.
+            phases.setdefault(g.phase, []).append(g.median if g.phase.endswith("refine") else g.best)
         for phase, best in phases.items():
             xs = np.arange(k, k + len(best))
-            ax.semilogy(xs, np.minimum(best, 1e4), marker=".", ms=3, label=phase)
+            label = f"{phase} (generation median)" if phase.endswith("refine") else phase
+            ax.semilogy(xs, np.minimum(best, 1e4), marker=".", ms=3, label=label)
             k += len(best)
     ax.set_xlabel("generation (all stages)")
-    ax.set_ylabel("best ensemble cost")
+    ax.set_ylabel("ensemble cost")
     ax.grid(alpha=0.3, which="both")
     ax.legend(fontsize=7, ncol=3)
     ax.set_title("convergence (the linear phases' costs are on the linear model)")

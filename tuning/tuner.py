@@ -1,4 +1,4 @@
-"""The tuner: global search on the linear model, then the nonlinear model, then a local polish.
+"""The tuner: a global search over the PD gains, a refinement of the FLC on fresh noise, verification.
 
 :class:`FlcTuner` is the estimator behind ``twsbr tune``: ``__init__`` only
 stores the options, :meth:`FlcTuner.fit` takes the identified model and
@@ -6,18 +6,19 @@ returns a frozen :class:`TuneResult`.
 
 The search, for a budget of ``T`` seconds (see :class:`SearchPlan`):
 
-1. **best PD** (``PdSpace``: Kp, Kd and the wheel-speed path), with the same
-   optimizer, cost, ensemble and scenarios: global search on the linear
-   model, then on the nonlinear model from the linear search's final
-   population, then a compass polish on the nonlinear model;
-2. **the FLC** (``FlcSpace``: gains, membership functions, optionally rule
-   consequents), the same three stages. Its first population holds the start
-   controller, the FLC that acts like the best PD near upright
-   (:meth:`FlcSpace.from_pd`), the same with the identified dead zone
-   compensated by a steep surface near zero (:meth:`FlcSpace.from_pd_deadzone`),
-   and points around the first;
+1. **global search: the best PD** (``PdSpace``: Kp, Kd and the wheel-speed
+   path): differential evolution on the linear model, then on the nonlinear
+   model from the linear search's final population, then a compass polish
+   on the nonlinear model; its result is chosen on held-out noise;
+2. **refinement: the FLC** (``FlcSpace``: gains, membership functions,
+   optionally rule consequents; :mod:`twsbr.tuning.refine`): CMA-ES on the
+   nonlinear model in the firmware's fixed-point arithmetic, on fresh sensor
+   noise every generation, from the best of the FLC that acts like the best
+   PD near upright (:meth:`FlcSpace.from_pd`), the same with the identified
+   dead zone compensated by a steep surface near zero
+   (:meth:`FlcSpace.from_pd_deadzone`), and the start controller;
 3. **verification** (:mod:`twsbr.tuning.verify`): the finalists -- the
-   best FLC candidates, the dead-zone seeds and the best PD as an exact
+   refinement's candidates, the dead-zone seeds and the best PD as an exact
    Sugeno FLC (:func:`twsbr.tuning.pdequiv.pd_equivalent`) -- are ranked in
    the firmware's fixed-point arithmetic on the search's noise (5 s search
    cost, the hard constraints over 30 s runs, and ``w_band`` x the nominal
@@ -27,8 +28,11 @@ The search, for a budget of ``T`` seconds (see :class:`SearchPlan`):
    lowest reported cost of a compiled finalist that keeps every robot up is
    the result. The best PD's reported cost is scored the same way.
 
+:meth:`FlcTuner.fit_pd` (the PD baseline at equal budget) is the same search
+with the refinement in the PD space.
+
 The linear phase runs the floating-point controller on exact tables; the
-nonlinear phase and the polish run the firmware's fixed-point arithmetic
+refinement runs the firmware's fixed-point arithmetic
 (:class:`twsbr.tuning.fixedbank.FixedFLCBank`) on per-candidate tables
 sampled on the MF-vertex grid (compiling the minimax table of every
 candidate would take seconds per candidate).
@@ -51,7 +55,7 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass, field, fields, replace
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -68,51 +72,16 @@ from twsbr.tuning.final import compile_program
 from twsbr.tuning.fixedbank import candidate_program
 from twsbr.tuning.modelfile import TuningModel, load_model
 from twsbr.tuning.pdequiv import pd_equivalent
+from twsbr.tuning.plan import COMPILE_SECONDS, COST_MODEL, SearchPlan, _generations, parse_budget
 from twsbr.tuning.optimizers import Generation, StopSearch, compass_polish, make_optimizer
 from twsbr.tuning.problem import MODELS, TuningProblem
+from twsbr.tuning.refine import refine
 from twsbr.tuning.scenarios import Scenario, parse_scenarios
 from twsbr.tuning.space import TUNE_GROUPS, FlcSpace, PdSpace
 from twsbr.tuning.verify import ProgramSpace, Verifier
 
-__all__ = ["COMPILE_SECONDS", "COST_MODEL", "SearchPlan", "StageResult", "TuneResult", "FlcTuner", "parse_budget", "resolve_start"]
-
-#: Cost model of one generation, ``steps * (a + b * runs) + candidates * c`` seconds, per
-#: model: (a [s/tick], b [s/(run tick)], c [s/candidate]). Measured on the reference
-#: 2-core machine (benchmarks/bench_tune.py prints the measured figures next to these).
-COST_MODEL = {
-    "linear": (1.6e-4, 0.9e-6, 3e-3),
-    "nonlinear": (3.2e-4, 2.2e-6, 3e-3),
-}
-
-#: Estimated seconds of the final table compile (``twsbr lut``'s compiler; exact Sugeno tables).
-COMPILE_SECONDS = 4.0
-
-#: Share of the search budget of each stage (PD, FLC) and phase (linear, nonlinear, polish).
-_STAGE_SHARE = {"pd": 0.45, "flc": 0.55}
-_PHASE_SHARE = {"linear": 0.4, "nonlinear": 0.45, "polish": 0.15}
-
-
-def parse_budget(text) -> float:
-    """``"60s"``, ``"2m"``, ``"90"`` -> seconds."""
-    if isinstance(text, (int, float)):
-        value = float(text)
-    else:
-        t = str(text).strip().lower()
-        scale = 1.0
-        if t.endswith("min"):
-            t, scale = t[:-3], 60.0
-        elif t.endswith("m"):
-            t, scale = t[:-1], 60.0
-        elif t.endswith("s"):
-            t = t[:-1]
-        try:
-            value = float(t) * scale
-        except ValueError:
-            raise ParameterError(f"--budget {text!r}: expected seconds, e.g. 60s or 2m") from None
-    if not (math.isfinite(value) and value > 0):
-        raise ParameterError(f"--budget must be > 0 s, got {text!r}")
-    return value
-
+__all__ = ["COMPILE_SECONDS", "COST_MODEL", "SearchPlan", "StageResult", "TuneResult", "FlcTuner", "parse_budget",
+           "resolve_start"]
 
 def resolve_start(start) -> ControllerDescription:
     """A start controller: a preset name, a controller file, or a description."""
@@ -124,117 +93,6 @@ def resolve_start(start) -> ControllerDescription:
     if not path.exists():
         raise ParameterError(f"--start {start!r}: not a preset ({', '.join(PRESETS)}) nor an existing file")
     return load_controller(path)
-
-
-@dataclass(frozen=True)
-class SearchPlan:
-    """Generations of every stage and phase (fixes the work, hence the result, for a seed).
-
-    Attributes
-    ----------
-    popsize : int
-        Candidates per generation of the global searches.
-    pd_linear, pd_nonlinear, pd_polish : int
-        Generations (polish: compass iterations) of the best-PD stage.
-    flc_linear, flc_nonlinear, flc_polish : int
-        The same for the FLC.
-    finalists : int
-        FLC candidates re-run over the verification horizon before the table compile.
-    """
-
-    popsize: int = 16
-    pd_linear: int = 8
-    pd_nonlinear: int = 6
-    pd_polish: int = 3
-    flc_linear: int = 10
-    flc_nonlinear: int = 8
-    flc_polish: int = 3
-    finalists: int = 6
-
-    def __post_init__(self):
-        for f in fields(self):
-            v = getattr(self, f.name)
-            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 0:
-                raise ParameterError(f"search plan {f.name} must be a non-negative integer")
-        if self.popsize < 5:
-            raise ParameterError("search plan popsize must be >= 5")
-        if self.finalists < 1:
-            raise ParameterError("search plan needs at least one finalist")
-
-    def to_dict(self) -> dict:
-        return {f.name: getattr(self, f.name) for f in fields(self)}
-
-    @classmethod
-    def from_dict(cls, d: dict) -> "SearchPlan":
-        return cls(**{k: int(v) for k, v in d.items()})
-
-    @classmethod
-    def from_budget(cls, seconds: float, *, runs: int, steps_linear: int, steps_nonlinear: int,
-                    n_pd: int, n_flc: int, against=MODELS, popsize: int | None = None) -> "SearchPlan":
-        """The plan that fits ``seconds`` under :data:`COST_MODEL` (deterministic).
-
-        Parameters
-        ----------
-        seconds : float
-            Search budget.
-        runs : int
-            Runs per candidate (plants x scenarios).
-        steps_linear, steps_nonlinear : int
-            Ticks per run of each model.
-        n_pd, n_flc : int
-            Dimensions of the two spaces.
-        against : sequence of str
-            Models searched (``linear``, ``nonlinear``).
-        popsize : int, optional
-            Default: 16, or 24 above 12 dimensions.
-        """
-        pop = int(popsize or (24 if n_flc > 12 else 16))
-
-        def gen_time(model, P):
-            a, b, c = COST_MODEL[model]
-            steps = steps_linear if model == "linear" else steps_nonlinear
-            return steps * (a + b * P * runs) + P * c
-
-        # Verification (finalists on 5 s and 30 s runs, one table compile) is charged up front.
-        out = {"popsize": pop, "finalists": 6}
-        budget = max(seconds - 7 * gen_time("nonlinear", 6) - 2 * COMPILE_SECONDS, 0.0)
-        for stage, n in (("pd", n_pd), ("flc", n_flc)):
-            share = budget * _STAGE_SHARE[stage]
-            lin_share = _PHASE_SHARE["linear"] if "linear" in against else 0.0
-            nl_share = _PHASE_SHARE["nonlinear"] + (0.0 if "linear" in against else _PHASE_SHARE["linear"])
-            if "nonlinear" not in against:
-                lin_share += nl_share
-                nl_share = 0.0
-            # Each global phase also evaluates an initial population (+1 generation).
-            lin = int(share * lin_share / gen_time("linear", pop)) - 1 if lin_share else 0
-            nl = int(share * nl_share / gen_time("nonlinear", pop)) - 1 if nl_share else 0
-            pol = int(share * _PHASE_SHARE["polish"] / gen_time("nonlinear", 2 * n))
-            if lin_share:
-                lin = max(lin, 2)
-            if nl_share:
-                nl = max(nl, 1)
-            out[f"{stage}_linear"] = max(lin, 0)
-            out[f"{stage}_nonlinear"] = max(nl, 0)
-            out[f"{stage}_polish"] = max(pol, 1)
-        return cls(**out)
-
-    def estimate(self, *, runs: int, steps_linear: int, steps_nonlinear: int, n_pd: int, n_flc: int,
-                 against=MODELS) -> float:
-        """Estimated seconds of the plan under :data:`COST_MODEL`."""
-        def gen_time(model, P):
-            a, b, c = COST_MODEL[model]
-            steps = steps_linear if model == "linear" else steps_nonlinear
-            return steps * (a + b * P * runs) + P * c
-
-        total = 7 * gen_time("nonlinear", self.finalists) + 2 * COMPILE_SECONDS
-        for stage, n in (("pd", n_pd), ("flc", n_flc)):
-            lin, nl, pol = (getattr(self, f"{stage}_{k}") for k in ("linear", "nonlinear", "polish"))
-            if "linear" in against:
-                total += (lin + 1) * gen_time("linear", self.popsize)
-            if "nonlinear" in against:
-                total += (nl + 1) * gen_time("nonlinear", self.popsize)
-            total += pol * gen_time("nonlinear", 2 * n)
-        return total
 
 
 @dataclass(frozen=True)
@@ -430,7 +288,8 @@ class FlcTuner:
     executor : concurrent.futures.Executor-like, optional
         Evaluate on this executor instead (e.g. a Dask client's ``get_executor()``).
     optimizer : {"de", "cmaes"}
-        Global optimizer (see docs/tuning.md for the measured choice).
+        Optimizer of the global search (see docs/tuning.md for the measured
+        choice); the refinement is CMA-ES (:mod:`twsbr.tuning.refine`).
     cost : CostSpec, optional
         Cost weights and constraints (its quantile is taken from ``robust``).
     horizon : float
@@ -439,15 +298,20 @@ class FlcTuner:
         Simulated seconds of the finalists' re-runs (the paper's 30 s).
     settle_runs : int
         Noise realisations of the nominal plant's 30 s run from the 0.1 rad
-        target tilt in the verification (the settling target's term; 0: none).
+        target tilt in the verification (the settling target's term; 0: none),
+        each repeated for the ``verify_noise`` held-out realisations. A late
+        excursion is a rare event per run: 32 x 3 runs see what 8 x 3 missed
+        (docs/tuning.md).
     verify_noise : int
         Held-out sensor-noise realisations the reported cost (of the tuned FLC
-        and of the best PD alike) is averaged over (see :mod:`twsbr.tuning.verify`).
+        and of the best PD alike) is averaged over (see :mod:`twsbr.tuning.verify`;
+        with 3 its standard error was the size of the FLC-PD differences, docs/tuning.md).
     heldout_finalists : int
         FLC finalists scored on the held-out noise before the table compile.
     heldout_pd : int
-        PD candidates (the polished point and the best of the last
-        population) the PD stage's result is chosen from on the held-out noise.
+        PD candidates chosen from on the held-out noise: the global search's
+        (its polished point and the best of its last population) and, in
+        :meth:`fit_pd`, the refinement's (its start and its candidates).
     compiler : callable, optional
         ``compiler(description) -> (FixedPointProgram, report dict)``: how the
         final table is built. Default :func:`twsbr.tuning.final.compile_program`
@@ -459,7 +323,7 @@ class FlcTuner:
     def __init__(self, *, start="sugeno7x7", tune=("gains", "mfs"), against=MODELS, robust=None, scenarios=None,
                  budget="60s", plan: SearchPlan | None = None, seed: int = 1, workers: int | None = None,
                  executor=None, optimizer: str = "de", cost: CostSpec | None = None, horizon: float = 5.0,
-                 verify_horizon: float = 30.0, settle_runs: int = 8, verify_noise: int = 3,
+                 verify_horizon: float = 30.0, settle_runs: int = 32, verify_noise: int = 6,
                  heldout_finalists: int = 3, heldout_pd: int = 4, compiler=None, progress=None):
         self.start = start
         self.tune = tune
@@ -513,18 +377,21 @@ class FlcTuner:
 
     # -- the search ---------------------------------------------------------------
     def fit_pd(self, model) -> StageResult:
-        """Only the best-PD search, with the whole search budget (the PD baseline at equal budget).
+        """Only the best PD, with the whole search budget (the PD baseline at equal budget).
 
-        The same optimizer, cost, ensemble, scenarios and phases as the PD stage
-        of :meth:`fit`, with the generations that the FLC stage would have had
-        added to it.
+        The same search as :meth:`fit`, with the same cost, ensemble,
+        scenarios, generations and noise, with the refinement in the PD space
+        instead of the FLC space: the global search (the PD stage of
+        :meth:`fit`, its result chosen on held-out noise), then the
+        refinement (:mod:`twsbr.tuning.refine`) from it, then the lowest
+        reported cost among the refinement's start and its candidates.
         """
         model = _as_model(model)
         tune, against, robust, scen, cost = self._options()
         start = resolve_start(self.start)
         ens = build_ensemble(model, robust, seed=int(self.seed))
         pd_space = PdSpace()
-        flc_n = FlcSpace(start, tune=tune).n
+        flc_n = FlcSpace(start, tune=tune).n  # the plan is fit()'s
         rate = start.rate
         steps_nl = int(round(self.horizon * rate))
         lin_horizon = round(0.6 * self.horizon, 6)
@@ -532,22 +399,27 @@ class FlcTuner:
         kw = dict(runs=runs, steps_linear=int(round(lin_horizon * rate)), steps_nonlinear=steps_nl,
                   n_pd=pd_space.n, n_flc=flc_n, against=against)
         plan = self.plan or SearchPlan.from_budget(parse_budget(self.budget), **kw)
-        # All generations of both stages to the PD (the polish keeps its iterations per dimension).
-        plan = SearchPlan(popsize=plan.popsize, pd_linear=plan.pd_linear + plan.flc_linear,
-                          pd_nonlinear=plan.pd_nonlinear + plan.flc_nonlinear,
-                          pd_polish=plan.pd_polish + plan.flc_polish * max(1, flc_n // pd_space.n),
-                          flc_linear=0, flc_nonlinear=0, flc_polish=0, finalists=1)
         common = dict(plants=ens.params, scenarios=scen, cost=cost, sensors=model.sensors, seed=int(self.seed),
                       rate=rate)
         executor, own_pool = self.executor, None
         if executor is None and self.workers and int(self.workers) > 1:
             executor = own_pool = process_pool(int(self.workers))
         try:
-            stage, runners = self._stage("pd", pd_space, [pd_space.x0()], None, plan, against, common, lin_horizon,
-                                         model.linear(rate), lambda p: (lambda X: evaluate(p, X, executor=executor)),
+            # The PD stage of fit(), then the same refinement in the PD space.
+            stage, runners = self._stage("pd", pd_space, [pd_space.x0()], None, plan, against, common,
+                                         lin_horizon, model.linear(rate),
+                                         lambda p: (lambda X: evaluate(p, X, executor=executor)),
                                          lambda *a: None, int(self.seed))
             verifier = self._verifier(common, executor)
-            stage, held = self._pick_pd(stage, runners, pd_space, verifier, common, executor)
+            stage, _ = self._pick_pd(stage, runners, pd_space, verifier, common, executor)
+            ref = refine(pd_space, [np.asarray(stage.x)], common=common, generations=plan.refine,
+                         popsize=plan.popsize, horizon=self.horizon, executor=executor, phase="pd/refine")
+            # The refinement's start (the global search's PD) stays a candidate, as the PD's exact FLC
+            # does among the FLC's finalists in fit().
+            stage = replace(stage, evaluations=stage.evaluations + ref.evaluations,
+                            history=stage.history + ref.history)
+            stage, held = self._pick_pd(stage, ref.candidates(int(self.heldout_pd) - 1), pd_space, verifier,
+                                        common, executor)
             fixed = self._pd_fixed_cost(stage.parameters, start, verifier)
         finally:
             if own_pool is not None:
@@ -567,8 +439,9 @@ class FlcTuner:
         sc = verifier.score(space, cands)
         i = int(np.argmin(sc.cost))  # a tie keeps the polished point
         x = cands[i]
-        cost = stage.cost if i == 0 else float(evaluate(TuningProblem(space, model="nonlinear", horizon=self.horizon,
-                                                                      **common), x[None], executor=executor)[0])
+        cost = stage.cost if i == 0 and math.isfinite(stage.cost) else float(
+            evaluate(TuningProblem(space, model="nonlinear", horizon=self.horizon, **common), x[None],
+                     executor=executor)[0])
         return replace(stage, x=tuple(float(v) for v in x), cost=cost, parameters=space.parameters(x)), sc.at(i)
 
     def _pd_fixed_cost(self, pd_params, start, verifier) -> float:
@@ -620,9 +493,7 @@ class FlcTuner:
         common = dict(plants=ens.params, scenarios=scen, cost=cost, sensors=model.sensors, seed=seed, rate=rate)
         lin_nominal = model.linear(rate)
         state = {"truncated": False, "done": 0}
-        total_gens = sum(getattr(plan, f"{s}_{p}") + (1 if p != "polish" else 0)
-                         for s in ("pd", "flc") for p in ("linear", "nonlinear", "polish")
-                         if p == "polish" or p in against)
+        total_gens = _generations(plan, against)
 
         def make_cb(stage, phase):
             def cb(gen: Generation):
@@ -651,8 +522,10 @@ class FlcTuner:
             # The same PD with the identified dead zone compensated by a steep surface near zero.
             seeds = [flc_space.from_pd_deadzone(pd_params, model.params.dead, inner=w) for w in (0.05, 0.1)]
             starts = _unique_rows([x_pd, *seeds, flc_space.x0()])
-            flc_stage, runners = self._stage("flc", flc_space, starts, 0.08, plan, against,
-                                             common, lin_horizon, lin_nominal, objective, make_cb, seed)
+            # The refinement: gains and membership functions, CMA-ES on fresh noise (twsbr.tuning.refine).
+            ref = refine(flc_space.with_arithmetic("fixed"), starts, common=common, generations=plan.refine,
+                         popsize=plan.popsize, horizon=self.horizon, executor=executor,
+                         callback=make_cb("flc", "refine"), phase="flc/refine")
             # The finalists: the best FLC candidates, the dead-zone seeds, and the best PD itself as an
             # exact Sugeno FLC (twsbr.tuning.pdequiv: the FLC's space contains the PD), all in the
             # firmware's fixed-point arithmetic (twsbr.tuning.verify):
@@ -664,8 +537,7 @@ class FlcTuner:
             # 3. compiled as `twsbr lut` compiles them, in that order, and scored again, until one keeps
             #    every robot up; the PD equivalent is compiled and scored in any case.
             # The lowest reported cost (held-out noise, compiled table) wins.
-            finals = _unique_rows([np.asarray(flc_stage.x)] + [np.asarray(x) for x in runners])[: plan.finalists]
-            finals = _unique_rows(finals + seeds)
+            finals = _unique_rows(ref.candidates(plan.finalists) + seeds)
             pd_desc = pd_equivalent(pd_params, start)
             descs = [flc_space.describe(x) for x in finals] + [pd_desc, flc_space.describe(flc_space.x0())]
             i_pd = len(finals)
@@ -717,11 +589,11 @@ class FlcTuner:
         desc = best_desc.replace(name="tuned", notes=f"twsbr tune: start {getattr(start, 'name', start)}, "
                                                      f"tune {','.join(tune)}, seed {seed}"
                                                      + (" (the best PD as an exact FLC)" if best_x is None else ""))
-        flc_stage = StageResult(flc_stage.name, tuple(float(v) for v in best_x) if best_x is not None else (),
-                                flc_total, best_params, flc_stage.evaluations, flc_stage.history,
+        flc_stage = StageResult("flc", tuple(float(v) for v in best_x) if best_x is not None else (),
+                                flc_total, best_params, ref.evaluations, ref.history,
                                 search_cost=best_sc["search"], verify_band=best_sc["settle"],
                                 verify_constraint=best_sc["constraint"],
-                                arithmetic="fixed", fixed_cost=flc_total, tuning_cost=flc_stage.cost)
+                                arithmetic="fixed", fixed_cost=flc_total, tuning_cost=float(ranked.search[i_best]))
         pd_stage = StageResult(pd_stage.name, pd_stage.x, pd_held["cost"], pd_params,
                                pd_stage.evaluations, pd_stage.history, search_cost=pd_held["search"],
                                verify_band=pd_held["settle"], verify_constraint=pd_held["constraint"],

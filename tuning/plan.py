@@ -1,0 +1,175 @@
+"""The search plan: a wall-clock budget turned into numbers of generations, before the search.
+
+:class:`SearchPlan` fixes the work of :meth:`twsbr.tuning.FlcTuner.fit`
+(and so its result, for a seed): the generations of the global search's
+phases (linear, nonlinear, polish) and of the refinement. It is computed from
+the budget with a fixed cost model of this code (:data:`COST_MODEL`), not
+from a measurement of the machine at hand, so the same seed, options and
+budget give the same result on any machine.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, fields
+
+import numpy as np
+
+from twsbr.errors import ParameterError
+from twsbr.tuning.problem import MODELS
+
+__all__ = ["COMPILE_SECONDS", "COST_MODEL", "SearchPlan", "parse_budget"]
+
+#: Cost model of one generation, ``steps * (a + b * runs) + candidates * c`` seconds, per
+#: model: (a [s/tick], b [s/(run tick)], c [s/candidate]), where ``runs`` counts every
+#: candidate's runs. A nonlinear generation of 24 candidates x 48 runs is modelled at 1.5 s,
+#: about 1.7x its measured time on the reference 2-core machine, quiet (linear: about 2x);
+#: ``benchmarks/bench_tune.py`` measures the constants and prints them next to these.
+COST_MODEL = {
+    "linear": (2.0e-4, 0.15e-6, 1e-3),
+    "nonlinear": (8.0e-4, 0.55e-6, 3e-3),
+}
+
+#: Estimated seconds of the final table compile (``twsbr lut``'s compiler; exact Sugeno tables).
+COMPILE_SECONDS = 4.0
+
+#: Share of the search budget of the global search (the PD stage) and the refinement, and of the
+#: global search's phases (linear, nonlinear, polish).
+_STAGE_SHARE = {"pd": 0.45, "refine": 0.55}
+_PHASE_SHARE = {"linear": 0.4, "nonlinear": 0.45, "polish": 0.15}
+
+
+def parse_budget(text) -> float:
+    """``"60s"``, ``"2m"``, ``"90"`` -> seconds."""
+    if isinstance(text, (int, float)):
+        value = float(text)
+    else:
+        t = str(text).strip().lower()
+        scale = 1.0
+        if t.endswith("min"):
+            t, scale = t[:-3], 60.0
+        elif t.endswith("m"):
+            t, scale = t[:-1], 60.0
+        elif t.endswith("s"):
+            t = t[:-1]
+        try:
+            value = float(t) * scale
+        except ValueError:
+            raise ParameterError(f"--budget {text!r}: expected seconds, e.g. 60s or 2m") from None
+    if not (math.isfinite(value) and value > 0):
+        raise ParameterError(f"--budget must be > 0 s, got {text!r}")
+    return value
+
+
+@dataclass(frozen=True)
+class SearchPlan:
+    """Generations of every stage and phase (fixes the work, hence the result, for a seed).
+
+    Attributes
+    ----------
+    popsize : int
+        Candidates per generation of the global searches.
+    pd_linear, pd_nonlinear, pd_polish : int
+        Generations (polish: compass iterations) of the global search, the best-PD stage.
+    refine : int
+        Generations of the refinement (:mod:`twsbr.tuning.refine`): of the FLC in
+        :meth:`FlcTuner.fit`, of the PD in :meth:`FlcTuner.fit_pd`.
+    finalists : int
+        FLC candidates of the refinement ranked in the verification before the table compile.
+    """
+
+    popsize: int = 16
+    pd_linear: int = 8
+    pd_nonlinear: int = 6
+    pd_polish: int = 3
+    refine: int = 16
+    finalists: int = 6
+
+    def __post_init__(self):
+        for f in fields(self):
+            v = getattr(self, f.name)
+            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 0:
+                raise ParameterError(f"search plan {f.name} must be a non-negative integer")
+        if self.popsize < 5:
+            raise ParameterError("search plan popsize must be >= 5")
+        if self.finalists < 1:
+            raise ParameterError("search plan needs at least one finalist")
+
+    def to_dict(self) -> dict:
+        return {f.name: getattr(self, f.name) for f in fields(self)}
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "SearchPlan":
+        return cls(**{k: int(v) for k, v in d.items()})
+
+    @classmethod
+    def from_budget(cls, seconds: float, *, runs: int, steps_linear: int, steps_nonlinear: int,
+                    n_pd: int, n_flc: int, against=MODELS, popsize: int | None = None) -> "SearchPlan":
+        """The plan that fits ``seconds`` under :data:`COST_MODEL` (deterministic).
+
+        Parameters
+        ----------
+        seconds : float
+            Search budget.
+        runs : int
+            Runs per candidate (plants x scenarios).
+        steps_linear, steps_nonlinear : int
+            Ticks per run of each model.
+        n_pd, n_flc : int
+            Dimensions of the two spaces.
+        against : sequence of str
+            Models searched (``linear``, ``nonlinear``).
+        popsize : int, optional
+            Default: 16, or 24 above 12 dimensions.
+        """
+        pop = int(popsize or (24 if n_flc > 12 else 16))
+
+        def gen_time(model, P):
+            a, b, c = COST_MODEL[model]
+            steps = steps_linear if model == "linear" else steps_nonlinear
+            return steps * (a + b * P * runs) + P * c
+
+        # Verification (finalists on 5 s and 30 s runs, one table compile) is charged up front.
+        out = {"popsize": pop, "finalists": 6}
+        budget = max(seconds - 7 * gen_time("nonlinear", 6) - 2 * COMPILE_SECONDS, 0.0)
+        share = budget * _STAGE_SHARE["pd"]
+        lin_share = _PHASE_SHARE["linear"] if "linear" in against else 0.0
+        nl_share = _PHASE_SHARE["nonlinear"] + (0.0 if "linear" in against else _PHASE_SHARE["linear"])
+        if "nonlinear" not in against:
+            lin_share += nl_share
+            nl_share = 0.0
+        # Each global phase also evaluates an initial population (+1 generation).
+        lin = int(share * lin_share / gen_time("linear", pop)) - 1 if lin_share else 0
+        nl = int(share * nl_share / gen_time("nonlinear", pop)) - 1 if nl_share else 0
+        pol = int(share * _PHASE_SHARE["polish"] / gen_time("nonlinear", 2 * n_pd))
+        out["pd_linear"] = max(lin, 2) if lin_share else 0
+        out["pd_nonlinear"] = max(nl, 1) if nl_share else 0
+        out["pd_polish"] = max(pol, 1)
+        # The refinement (always on the nonlinear model): its start points (one batch) and generations.
+        out["refine"] = max(int(budget * _STAGE_SHARE["refine"] / gen_time("nonlinear", pop)) - 2, 2)
+        return cls(**out)
+
+    def estimate(self, *, runs: int, steps_linear: int, steps_nonlinear: int, n_pd: int, n_flc: int,
+                 against=MODELS) -> float:
+        """Estimated seconds of the plan under :data:`COST_MODEL`."""
+        def gen_time(model, P):
+            a, b, c = COST_MODEL[model]
+            steps = steps_linear if model == "linear" else steps_nonlinear
+            return steps * (a + b * P * runs) + P * c
+
+        total = 7 * gen_time("nonlinear", self.finalists) + 2 * COMPILE_SECONDS
+        if "linear" in against:
+            total += (self.pd_linear + 1) * gen_time("linear", self.popsize)
+        if "nonlinear" in against:
+            total += (self.pd_nonlinear + 1) * gen_time("nonlinear", self.popsize)
+        total += self.pd_polish * gen_time("nonlinear", 2 * n_pd)
+        return total + (self.refine + 2) * gen_time("nonlinear", self.popsize)
+
+
+def _generations(plan: SearchPlan, against) -> int:
+    """Generations of :meth:`FlcTuner.fit` (for the progress bar): the global search's and the refinement's."""
+    total = plan.pd_polish + plan.refine + 2
+    for phase in ("linear", "nonlinear"):
+        if phase in against:
+            total += getattr(plan, f"pd_{phase}") + 1
+    return total
