@@ -66,6 +66,9 @@ def test_budget_becomes_a_fixed_plan():
         with pytest.raises(ParameterError):
             parse_budget(bad)
     assert set(COST_MODEL) == {"linear", "nonlinear"}
+    assert SearchPlan.from_dict(a.to_dict()) == a
+    with pytest.raises(ParameterError, match="flc_linear"):
+        SearchPlan.from_dict({**a.to_dict(), "flc_linear": 10})
 
 
 def test_bad_options(model):

@@ -100,6 +100,11 @@ class SearchPlan:
 
     @classmethod
     def from_dict(cls, d: dict) -> "SearchPlan":
+        names = {f.name for f in fields(cls)}
+        bad = sorted(set(d) - names)
+        if bad:
+            raise ParameterError(f"search plan: unknown field(s) {', '.join(bad)} (a plan of another twsbr "
+                                 f"version? fields: {', '.join(sorted(names))})")
         return cls(**{k: int(v) for k, v in d.items()})
 
     @classmethod

@@ -83,6 +83,7 @@ from twsbr.tuning.verify import ProgramSpace, Verifier
 __all__ = ["COMPILE_SECONDS", "COST_MODEL", "SearchPlan", "StageResult", "TuneResult", "FlcTuner", "parse_budget",
            "resolve_start"]
 
+
 def resolve_start(start) -> ControllerDescription:
     """A start controller: a preset name, a controller file, or a description."""
     if isinstance(start, ControllerDescription):
@@ -526,7 +527,8 @@ class FlcTuner:
             ref = refine(flc_space.with_arithmetic("fixed"), starts, common=common, generations=plan.refine,
                          popsize=plan.popsize, horizon=self.horizon, executor=executor,
                          callback=make_cb("flc", "refine"), phase="flc/refine")
-            # The finalists: the best FLC candidates, the dead-zone seeds, and the best PD itself as an
+            # The finalists: the refinement's candidates (its final mean, the best point it saw, the best
+            # of its last generation), the dead-zone seeds, and the best PD itself as an
             # exact Sugeno FLC (twsbr.tuning.pdequiv: the FLC's space contains the PD), all in the
             # firmware's fixed-point arithmetic (twsbr.tuning.verify):
             # 1. ranked on the search's own noise by the reported cost's terms: the 5 s search cost, the
