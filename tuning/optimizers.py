@@ -41,6 +41,7 @@ __all__ = [
     "CMAES",
     "compass_polish",
     "make_optimizer",
+    "unique_rows",
     "OPTIMIZERS",
 ]
 
@@ -418,6 +419,15 @@ def compass_polish(fobj: Objective, x: np.ndarray, cost: float | None = None, *,
 
 #: Optimizers by name.
 OPTIMIZERS = {"de": DifferentialEvolution, "cmaes": CMAES}
+
+
+def unique_rows(rows) -> list:
+    """The distinct points of ``rows`` (arrays of shape (n,)), in their first order."""
+    out: list = []
+    for r in rows:
+        if not any(np.array_equal(r, o) for o in out):
+            out.append(r)
+    return out
 
 
 def make_optimizer(name: str, **options) -> Optimizer:

@@ -128,15 +128,9 @@ class SearchPlan:
             Default: 16, or 24 above 12 dimensions.
         """
         pop = int(popsize or (24 if n_flc > 12 else 16))
-
-        def gen_time(model, P):
-            a, b, c = COST_MODEL[model]
-            steps = steps_linear if model == "linear" else steps_nonlinear
-            return steps * (a + b * P * runs) + P * c
-
-        # Verification (finalists on 5 s and 30 s runs, one table compile) is charged up front.
+        gen_time = _generation_time(runs, steps_linear, steps_nonlinear)
         out = {"popsize": pop, "finalists": 6}
-        budget = max(seconds - 7 * gen_time("nonlinear", 6) - 2 * COMPILE_SECONDS, 0.0)
+        budget = max(seconds - _verification_time(gen_time, out["finalists"]), 0.0)
         share = budget * _STAGE_SHARE["pd"]
         lin_share = _PHASE_SHARE["linear"] if "linear" in against else 0.0
         nl_share = _PHASE_SHARE["nonlinear"] + (0.0 if "linear" in against else _PHASE_SHARE["linear"])
@@ -157,18 +151,28 @@ class SearchPlan:
     def estimate(self, *, runs: int, steps_linear: int, steps_nonlinear: int, n_pd: int, n_flc: int,
                  against=MODELS) -> float:
         """Estimated seconds of the plan under :data:`COST_MODEL`."""
-        def gen_time(model, P):
-            a, b, c = COST_MODEL[model]
-            steps = steps_linear if model == "linear" else steps_nonlinear
-            return steps * (a + b * P * runs) + P * c
-
-        total = 7 * gen_time("nonlinear", self.finalists) + 2 * COMPILE_SECONDS
+        gen_time = _generation_time(runs, steps_linear, steps_nonlinear)
+        total = _verification_time(gen_time, self.finalists)
         if "linear" in against:
             total += (self.pd_linear + 1) * gen_time("linear", self.popsize)
         if "nonlinear" in against:
             total += (self.pd_nonlinear + 1) * gen_time("nonlinear", self.popsize)
         total += self.pd_polish * gen_time("nonlinear", 2 * n_pd)
         return total + (self.refine + 2) * gen_time("nonlinear", self.popsize)
+
+
+def _generation_time(runs: int, steps_linear: int, steps_nonlinear: int):
+    """``gen_time(model, P)``: modelled seconds of one generation of ``P`` candidates (:data:`COST_MODEL`)."""
+    def gen_time(model: str, P: int) -> float:
+        a, b, c = COST_MODEL[model]
+        steps = steps_linear if model == "linear" else steps_nonlinear
+        return steps * (a + b * P * runs) + P * c
+    return gen_time
+
+
+def _verification_time(gen_time, finalists: int) -> float:
+    """The verification's up-front charge: the finalists on 5 s and 30 s runs, and the table compiles."""
+    return 7 * gen_time("nonlinear", finalists) + 2 * COMPILE_SECONDS
 
 
 def _generations(plan: SearchPlan, against) -> int:

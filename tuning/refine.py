@@ -36,7 +36,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from twsbr.tuning.executor import evaluate
-from twsbr.tuning.optimizers import CMAES
+from twsbr.tuning.optimizers import CMAES, unique_rows
 from twsbr.tuning.problem import TuningProblem
 
 __all__ = ["REFINE_SIGMA", "Refinement", "generation_seed", "refine"]
@@ -97,13 +97,7 @@ class Refinement:
 
     def candidates(self, k: int) -> list:
         """The mean, the best point seen and the last generation's best, ``k`` distinct points."""
-        out: list = []
-        for x in [self.mean, self.best, *self.population]:
-            if len(out) >= k:
-                break
-            if not any(np.array_equal(x, o) for o in out):
-                out.append(np.asarray(x, dtype=float))
-        return out
+        return [np.asarray(x, dtype=float) for x in unique_rows([self.mean, self.best, *self.population])[:k]]
 
 
 def refine(space, starts, *, common: dict, generations: int, popsize: int, horizon: float, executor=None,

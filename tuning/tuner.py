@@ -73,7 +73,7 @@ from twsbr.tuning.fixedbank import candidate_program
 from twsbr.tuning.modelfile import TuningModel, load_model
 from twsbr.tuning.pdequiv import pd_equivalent
 from twsbr.tuning.plan import COMPILE_SECONDS, COST_MODEL, SearchPlan, _generations, parse_budget
-from twsbr.tuning.optimizers import Generation, StopSearch, compass_polish, make_optimizer
+from twsbr.tuning.optimizers import Generation, StopSearch, compass_polish, make_optimizer, unique_rows
 from twsbr.tuning.problem import MODELS, TuningProblem
 from twsbr.tuning.refine import refine
 from twsbr.tuning.scenarios import Scenario, parse_scenarios
@@ -252,6 +252,28 @@ class TuneResult:
         )
 
 
+@dataclass(frozen=True)
+class _Setup:
+    """What :meth:`FlcTuner.fit` and :meth:`FlcTuner.fit_pd` derive from the options and the model."""
+
+    model: TuningModel
+    tune: tuple
+    against: tuple
+    robust: RobustSpec
+    scen: tuple
+    cost: CostSpec
+    start: ControllerDescription
+    seed: int
+    ens: Ensemble
+    flc_space: FlcSpace
+    pd_space: PdSpace
+    rate: float
+    lin_horizon: float
+    plan: SearchPlan
+    budget_s: float
+    common: dict
+
+
 def _as_model(model) -> TuningModel:
     if isinstance(model, TuningModel):
         return model
@@ -387,41 +409,22 @@ class FlcTuner:
         refinement (:mod:`twsbr.tuning.refine`) from it, then the lowest
         reported cost among the refinement's start and its candidates.
         """
-        model = _as_model(model)
-        tune, against, robust, scen, cost = self._options()
-        start = resolve_start(self.start)
-        ens = build_ensemble(model, robust, seed=int(self.seed))
-        pd_space = PdSpace()
-        flc_n = FlcSpace(start, tune=tune).n  # the plan is fit()'s
-        rate = start.rate
-        steps_nl = int(round(self.horizon * rate))
-        lin_horizon = round(0.6 * self.horizon, 6)
-        runs = len(ens) * len(scen)
-        kw = dict(runs=runs, steps_linear=int(round(lin_horizon * rate)), steps_nonlinear=steps_nl,
-                  n_pd=pd_space.n, n_flc=flc_n, against=against)
-        plan = self.plan or SearchPlan.from_budget(parse_budget(self.budget), **kw)
-        common = dict(plants=ens.params, scenarios=scen, cost=cost, sensors=model.sensors, seed=int(self.seed),
-                      rate=rate)
-        executor, own_pool = self.executor, None
-        if executor is None and self.workers and int(self.workers) > 1:
-            executor = own_pool = process_pool(int(self.workers))
+        st = self._setup(model)
+        executor, own_pool = self._executor()
         try:
-            # The PD stage of fit(), then the same refinement in the PD space.
-            stage, runners = self._stage("pd", pd_space, [pd_space.x0()], None, plan, against, common,
-                                         lin_horizon, model.linear(rate),
-                                         lambda p: (lambda X: evaluate(p, X, executor=executor)),
-                                         lambda *a: None, int(self.seed))
-            verifier = self._verifier(common, executor)
-            stage, _ = self._pick_pd(stage, runners, pd_space, verifier, common, executor)
-            ref = refine(pd_space, [np.asarray(stage.x)], common=common, generations=plan.refine,
-                         popsize=plan.popsize, horizon=self.horizon, executor=executor, phase="pd/refine")
+            # The global search of fit(), then the same refinement in the PD space.
+            verifier = self._verifier(st.common, executor)
+            stage, _ = self._global_pd(st, verifier, executor, lambda p: (lambda X: evaluate(p, X, executor=executor)),
+                                       lambda *a: None)
+            ref = refine(st.pd_space, [np.asarray(stage.x)], common=st.common, generations=st.plan.refine,
+                         popsize=st.plan.popsize, horizon=self.horizon, executor=executor, phase="pd/refine")
             # The refinement's start (the global search's PD) stays a candidate, as the PD's exact FLC
             # does among the FLC's finalists in fit().
             stage = replace(stage, evaluations=stage.evaluations + ref.evaluations,
                             history=stage.history + ref.history)
-            stage, held = self._pick_pd(stage, ref.candidates(int(self.heldout_pd) - 1), pd_space, verifier,
-                                        common, executor)
-            fixed = self._pd_fixed_cost(stage.parameters, start, verifier)
+            stage, held = self._pick_pd(stage, ref.candidates(int(self.heldout_pd) - 1), st.pd_space, verifier,
+                                        st.common, executor)
+            fixed = self._pd_fixed_cost(stage.parameters, st.start, verifier)
         finally:
             if own_pool is not None:
                 own_pool.shutdown()
@@ -430,12 +433,48 @@ class FlcTuner:
                            verify_band=held["settle"], verify_constraint=held["constraint"], arithmetic="float",
                            fixed_cost=fixed, tuning_cost=stage.cost)
 
+    def _setup(self, model) -> "_Setup":
+        """The options and the model turned into what :meth:`fit` and :meth:`fit_pd` share."""
+        model = _as_model(model)
+        tune, against, robust, scen, cost = self._options()
+        start = resolve_start(self.start)
+        seed = int(self.seed)
+        ens = build_ensemble(model, robust, seed=seed)
+        flc_space, pd_space = FlcSpace(start, tune=tune), PdSpace()
+        rate = start.rate
+        lin_horizon = round(0.6 * self.horizon, 6)
+        kw = dict(runs=len(ens) * len(scen), steps_linear=int(round(lin_horizon * rate)),
+                  steps_nonlinear=int(round(self.horizon * rate)), n_pd=pd_space.n, n_flc=flc_space.n,
+                  against=against)
+        if self.plan is not None:
+            plan, budget_s = self.plan, self.plan.estimate(**kw)
+        else:
+            budget_s = parse_budget(self.budget)
+            plan = SearchPlan.from_budget(budget_s, **kw)
+        common = dict(plants=ens.params, scenarios=scen, cost=cost, sensors=model.sensors, seed=seed, rate=rate)
+        return _Setup(model=model, tune=tune, against=against, robust=robust, scen=scen, cost=cost, start=start,
+                      seed=seed, ens=ens, flc_space=flc_space, pd_space=pd_space, rate=rate,
+                      lin_horizon=lin_horizon, plan=plan, budget_s=budget_s, common=common)
+
+    def _executor(self):
+        """``(executor, own_pool)``: the given executor, or a process pool of ``workers`` to shut down."""
+        if self.executor is None and self.workers and int(self.workers) > 1:
+            pool = process_pool(int(self.workers))
+            return pool, pool
+        return self.executor, None
+
+    def _global_pd(self, st: "_Setup", verifier, executor, objective, make_cb):
+        """The global search (the PD stage) and its result chosen on held-out noise: ``(stage, scores)``."""
+        stage, runners = self._stage("pd", st.pd_space, [st.pd_space.x0()], None, st.plan, st.against, st.common,
+                                     st.lin_horizon, st.model.linear(st.rate), objective, make_cb, st.seed)
+        return self._pick_pd(stage, runners, st.pd_space, verifier, st.common, executor)
+
     def _pick_pd(self, stage, runners, space, verifier, common, executor):
         """The PD stage's result: the lowest reported cost on held-out noise among the polished point
         and the best runners-up of the last population (the search's own noise flatters the point it
         chose; of near-equal PDs on it, one can be robust and another fragile). Returns the stage with
         that point (``cost``: its search-noise cost) and its held-out scores."""
-        cands = _unique_rows([np.asarray(stage.x, dtype=float)] + [np.asarray(r, dtype=float) for r in runners])
+        cands = unique_rows([np.asarray(stage.x, dtype=float)] + [np.asarray(r, dtype=float) for r in runners])
         cands = np.vstack(cands[: int(self.heldout_pd)])
         sc = verifier.score(space, cands)
         i = int(np.argmin(sc.cost))  # a tie keeps the polished point
@@ -466,33 +505,12 @@ class FlcTuner:
         TuneResult
         """
         t0 = time.perf_counter()
-        model = _as_model(model)
-        tune, against, robust, scen, cost = self._options()
-        start = resolve_start(self.start)
-        seed = int(self.seed)
-        ens = build_ensemble(model, robust, seed=seed)
-        flc_space = FlcSpace(start, tune=tune)
-        pd_space = PdSpace()
-        rate = start.rate
-        steps_nl = int(round(self.horizon * rate))
-        lin_horizon = round(0.6 * self.horizon, 6)
-        runs = len(ens) * len(scen)
-        if self.plan is not None:
-            plan = self.plan
-            budget_s = plan.estimate(runs=runs, steps_linear=int(round(lin_horizon * rate)),
-                                     steps_nonlinear=steps_nl, n_pd=pd_space.n, n_flc=flc_space.n,
-                                     against=against)
-        else:
-            budget_s = parse_budget(self.budget)
-            plan = SearchPlan.from_budget(budget_s, runs=runs, steps_linear=int(round(lin_horizon * rate)),
-                                          steps_nonlinear=steps_nl, n_pd=pd_space.n, n_flc=flc_space.n,
-                                          against=against)
+        st = self._setup(model)
+        model, tune, against, robust, scen, cost = st.model, st.tune, st.against, st.robust, st.scen, st.cost
+        start, seed, ens, plan, budget_s, common = st.start, st.seed, st.ens, st.plan, st.budget_s, st.common
+        flc_space, pd_space = st.flc_space, st.pd_space
         deadline = t0 + 1.5 * budget_s + 15.0
-        executor, own_pool = self.executor, None
-        if executor is None and self.workers and int(self.workers) > 1:
-            executor = own_pool = process_pool(int(self.workers))
-        common = dict(plants=ens.params, scenarios=scen, cost=cost, sensors=model.sensors, seed=seed, rate=rate)
-        lin_nominal = model.linear(rate)
+        executor, own_pool = self._executor()
         state = {"truncated": False, "done": 0}
         total_gens = _generations(plan, against)
 
@@ -514,15 +532,13 @@ class FlcTuner:
             return lambda X: evaluate(problem, X, executor=executor)
 
         try:
-            pd_stage, pd_runners = self._stage("pd", pd_space, [pd_space.x0()], None, plan, against, common,
-                                               lin_horizon, lin_nominal, objective, make_cb, seed)
             verifier = self._verifier(common, executor)
-            pd_stage, pd_held = self._pick_pd(pd_stage, pd_runners, pd_space, verifier, common, executor)
+            pd_stage, pd_held = self._global_pd(st, verifier, executor, objective, make_cb)
             pd_params = pd_space.parameters(np.asarray(pd_stage.x))
             x_pd = flc_space.from_pd(pd_params)
             # The same PD with the identified dead zone compensated by a steep surface near zero.
             seeds = [flc_space.from_pd_deadzone(pd_params, model.params.dead, inner=w) for w in (0.05, 0.1)]
-            starts = _unique_rows([x_pd, *seeds, flc_space.x0()])
+            starts = unique_rows([x_pd, *seeds, flc_space.x0()])
             # The refinement: gains and membership functions, CMA-ES on fresh noise (twsbr.tuning.refine).
             ref = refine(flc_space.with_arithmetic("fixed"), starts, common=common, generations=plan.refine,
                          popsize=plan.popsize, horizon=self.horizon, executor=executor,
@@ -539,7 +555,7 @@ class FlcTuner:
             # 3. compiled as `twsbr lut` compiles them, in that order, and scored again, until one keeps
             #    every robot up; the PD equivalent is compiled and scored in any case.
             # The lowest reported cost (held-out noise, compiled table) wins.
-            finals = _unique_rows(ref.candidates(plan.finalists) + seeds)
+            finals = unique_rows(ref.candidates(plan.finalists) + seeds)
             pd_desc = pd_equivalent(pd_params, start)
             descs = [flc_space.describe(x) for x in finals] + [pd_desc, flc_space.describe(flc_space.x0())]
             i_pd = len(finals)
@@ -675,10 +691,3 @@ def _float(v) -> float:
     """``v`` as a float; None (a non-finite value in JSON) as NaN."""
     return float("nan") if v is None else float(v)
 
-
-def _unique_rows(rows):
-    out = []
-    for r in rows:
-        if not any(np.array_equal(r, o) for o in out):
-            out.append(r)
-    return out

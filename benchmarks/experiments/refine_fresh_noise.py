@@ -24,14 +24,11 @@ from twsbr.datasets import bundled
 from twsbr.plant.params import load_robot
 from twsbr.sysid.pipeline import identify
 from twsbr.tuning import FlcTuner, TuningModel
-from twsbr.tuning.ensemble import build_ensemble
 from twsbr.tuning.executor import evaluate
 from twsbr.tuning.fixedbank import candidate_program
 from twsbr.tuning.optimizers import CMAES
 from twsbr.tuning.problem import TuningProblem
 from twsbr.tuning.refine import generation_seed
-from twsbr.tuning.space import FlcSpace, PdSpace
-from twsbr.tuning.tuner import SearchPlan, resolve_start
 from twsbr.tuning.verify import ProgramSpace, Verifier
 
 
@@ -52,18 +49,10 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     model = _model(args.dataset)
     tuner = FlcTuner(budget="60s", seed=args.seed)
-    tune, against, robust, scen, cost = tuner._options()
-    ens = build_ensemble(model, robust, seed=args.seed)
-    start = resolve_start(tuner.start)
-    flc, pd = FlcSpace(start, tune=tune), PdSpace()
-    common = dict(plants=ens.params, scenarios=scen, cost=cost, sensors=model.sensors, seed=args.seed, rate=200.0)
-    plan = SearchPlan.from_budget(60.0, runs=len(ens) * len(scen), steps_linear=600, steps_nonlinear=1000,
-                                  n_pd=pd.n, n_flc=flc.n)
-    objective = lambda p: (lambda X: evaluate(p, X))  # noqa: E731
-    stage, runners = tuner._stage("pd", pd, [pd.x0()], None, plan, against, common, 3.0, model.linear(200.0),
-                                  objective, lambda *a: None, args.seed)
+    st = tuner._setup(model)  # the tuner's own ensemble, spaces, plan and problems
+    flc, pd, common = st.flc_space, st.pd_space, st.common
     verifier = tuner._verifier(common, None)
-    stage, _ = tuner._pick_pd(stage, runners, pd, verifier, common, None)
+    stage, _ = tuner._global_pd(st, verifier, None, lambda p: (lambda X: evaluate(p, X)), lambda *a: None)
     print(f"{args.dataset}: PD stage {stage.parameters}", flush=True)
 
     def run(space, x0, sigma, fresh):
