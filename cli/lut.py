@@ -21,6 +21,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--grid", choices=("uniform", "aligned", "optimized"), default="optimized",
                         help="breakpoint placement (default optimized)")
     parser.add_argument("--size", type=int, metavar="N", help="force an N x N table instead of searching")
+    parser.add_argument("--origin-step", type=float, metavar="COUNTS",
+                        help="halve the table cells at the origin until the output moves at most this much per "
+                             "interpolation-fraction LSB (default 1/16 = 0.0625; 0: off)")
     parser.add_argument("--best-effort", action="store_true",
                         help="write the best table even if it misses --max-error")
     parser.add_argument("-o", "--output", required=True, help="lookup-table file to write (lut.json)")
@@ -38,10 +41,12 @@ def run(args: argparse.Namespace) -> int:
         save_program,
     )
     from twsbr.fuzzy.lut import compile_lut
+    from twsbr.fuzzy.lut_grid import ORIGIN_STEP
 
     desc = load_controller(args.controller)
     progress(f"compiling {args.controller} ({desc.fis.kind}, grid {args.grid}, budget {args.budget} bytes)")
-    lut, rep = compile_lut(desc, max_error=args.max_error, budget=args.budget, grid=args.grid, size=args.size)
+    lut, rep = compile_lut(desc, max_error=args.max_error, budget=args.budget, grid=args.grid, size=args.size,
+                           origin_step=ORIGIN_STEP if args.origin_step is None else args.origin_step)
     program = FixedPointProgram.from_description(desc, lut)
     ok = rep.met or args.best_effort or args.size is not None
     if ok:

@@ -17,6 +17,7 @@ from __future__ import annotations
 import numpy as np
 
 from twsbr.firmware.core import ControlCore, control_header
+from twsbr.fuzzy.lut_table import bucket_shift
 
 __all__ = ["LutCore", "LutReference", "load_core"]
 
@@ -42,9 +43,7 @@ def _coarse(axis: str, bp) -> str:
     """
     bp = [int(v) for v in bp]
     n, lo, hi = len(bp), bp[0], bp[-1]
-    shift = 0
-    while ((hi - lo) >> shift) >= 128:
-        shift += 1
+    shift = bucket_shift(lo, hi)
     nb = ((hi - lo) >> shift) + 1
     if n - 1 > 127:
         raise ValueError(f"axis {axis}: at most 128 breakpoints")

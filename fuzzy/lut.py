@@ -28,8 +28,8 @@ import scipy.sparse as sps
 
 from twsbr.errors import ParameterError
 from twsbr.fuzzy.description import ControllerDescription
-from twsbr.fuzzy.lut_grid import GRIDS, aligned_breakpoints, anchors, axis_scale, optimize_breakpoints, \
-    uniform_breakpoints
+from twsbr.fuzzy.lut_grid import GRIDS, ORIGIN_STEP, aligned_breakpoints, anchors, axis_scale, \
+    optimize_breakpoints, origin_breakpoints, uniform_breakpoints
 from twsbr.fuzzy.lut_table import TABLE_MAX, Axis, Lut, interp_weights, interpolate_grid, lookup
 
 __all__ = ["LutReport", "compile_lut", "lut_bytes", "is_exact_bilinear", "table_errors", "lp_solver"]
@@ -82,6 +82,7 @@ class LutReport:
     solver: str
     seconds: float
     tried: tuple = field(default=())
+    origin_step: float = ORIGIN_STEP
 
     def to_dict(self) -> dict:
         d = {k: getattr(self, k) for k in self.__dataclass_fields__}
@@ -230,7 +231,8 @@ def table_errors(lut: Lut, f, xe: np.ndarray, xd: np.ndarray, F: np.ndarray | No
 
 def compile_lut(desc: ControllerDescription, *, max_error: float = 0.01, budget: int = 8192,
                 grid: str = "optimized", exact: str = "auto", check_points: int = 1000,
-                solver: str | None = None, size: int | None = None) -> tuple[Lut, LutReport]:
+                solver: str | None = None, size: int | None = None,
+                origin_step: float = ORIGIN_STEP) -> tuple[Lut, LutReport]:
     """Compile the fuzzy PD term of ``desc`` into an int16 bilinear table.
 
     Parameters
@@ -249,7 +251,12 @@ def compile_lut(desc: ControllerDescription, *, max_error: float = 0.01, budget:
     solver : str, optional
         cvxpy solver (default :func:`lp_solver`).
     size : int, optional
-        Force an ``n x n`` table instead of searching.
+        Force an ``n x n`` table (before the origin refinement) instead of searching.
+    origin_step : float
+        The origin refinement's target [PWM counts]
+        (:func:`~twsbr.fuzzy.lut_grid.origin_breakpoints`): the cells at
+        the origin are halved until the output moves at most this much per
+        interpolation-fraction LSB; 0 turns the refinement off.
 
     Returns
     -------
@@ -263,6 +270,8 @@ def compile_lut(desc: ControllerDescription, *, max_error: float = 0.01, budget:
         raise ParameterError(f"max error must be a fraction of full scale in (0, 1), got {max_error}")
     if budget < lut_bytes(2, 2):
         raise ParameterError(f"budget of {budget} bytes is too small for any table")
+    if not (np.isfinite(origin_step) and origin_step >= 0):
+        raise ParameterError(f"origin step must be >= 0 counts, got {origin_step}")
     t0 = time.perf_counter()
     ve, vd = desc.fis.inputs
     se, sd = axis_scale(ve), axis_scale(vd)
@@ -277,6 +286,11 @@ def compile_lut(desc: ControllerDescription, *, max_error: float = 0.01, budget:
 
     def f(xe, xd):
         return desc.flc_counts(xe, xd)
+
+    def refined(be_q, bd_q):
+        """The breakpoints with the origin refinement (lut_grid.origin_breakpoints)."""
+        return (origin_breakpoints(be_q, lambda q: f(q / se, np.zeros(q.shape)), step=origin_step),
+                origin_breakpoints(bd_q, lambda q: f(np.zeros(q.shape), q / sd), step=origin_step))
 
     # Verification (never used for fitting): two dense grids, one at phase
     # 0.29 inside uniform cells, one uniform through the ends (it contains the
@@ -313,7 +327,7 @@ def compile_lut(desc: ControllerDescription, *, max_error: float = 0.01, budget:
                         max_error_lsb=errs["max"] / lsb, fixed_max_error_counts=errs["fixed_max"],
                         fixed_mean_error_counts=errs["fixed_mean"], check_points=int(ce.size),
                         solver="none" if is_exact else solver_name, seconds=time.perf_counter() - t0,
-                        tried=tuple(tried))
+                        tried=tuple(tried), origin_step=float(origin_step))
         stats = rep.to_dict()
         stats.pop("tried")
         # The table's stats go into lut.json: no wall-clock time there, so the
@@ -326,10 +340,11 @@ def compile_lut(desc: ControllerDescription, *, max_error: float = 0.01, budget:
     if exact == "auto" and is_exact_bilinear(desc):
         verts_ok = all(np.allclose(v.vertices() * s, np.round(v.vertices() * s), atol=1e-7)
                        for v, s in ((ve, se), (vd, sd)))
-        if verts_ok and lut_bytes(len(ae), len(ad)) <= budget:
-            BE, BD = np.meshgrid(ae / se, ad / sd, indexing="ij")
-            lut = make(ae, ad, f(BE.ravel(), BD.ravel()), "exact")
-            tried.append((len(ae), len(ad), float("nan")))
+        be_x, bd_x = refined(ae, ad)  # a bilinear surface stays exact on the refined cells
+        if verts_ok and lut_bytes(len(be_x), len(bd_x)) <= budget:
+            BE, BD = np.meshgrid(be_x / se, bd_x / sd, indexing="ij")
+            lut = make(be_x, bd_x, f(BE.ravel(), BD.ravel()), "exact")
+            tried.append((len(be_x), len(bd_x), float("nan")))
             return finish(lut, True)
 
     # -- search the size ------------------------------------------------------
@@ -354,11 +369,11 @@ def compile_lut(desc: ControllerDescription, *, max_error: float = 0.01, budget:
 
     def breakpoints(n):
         if grid == "uniform":
-            return (uniform_breakpoints(ae[0], ae[-1], n), uniform_breakpoints(ad[0], ad[-1], n))
+            return refined(uniform_breakpoints(ae[0], ae[-1], n), uniform_breakpoints(ad[0], ad[-1], n))
         ne, nd = max(n, len(ae)), max(n, len(ad))
         if grid == "aligned":
-            return aligned_breakpoints(ae, ne), aligned_breakpoints(ad, nd)
-        return optimize_breakpoints(ae, ad, ne, nd, interp_profiles)
+            return refined(aligned_breakpoints(ae, ne), aligned_breakpoints(ad, nd))
+        return refined(*optimize_breakpoints(ae, ad, ne, nd, interp_profiles))
 
     def lp_table(n):
         nonlocal solver_name
@@ -377,10 +392,12 @@ def compile_lut(desc: ControllerDescription, *, max_error: float = 0.01, budget:
         return lut, err
 
     n_min = 2 if grid == "uniform" else max(len(ae), len(ad))
+    # Room for the origin refinement: what it adds to the anchors (finish() checks the final size).
+    xe, xd = (len(b) - len(a) for a, b in zip((ae, ad), refined(ae, ad)))
     n_max = n_min
-    while lut_bytes(n_max + 1, n_max + 1) <= budget and n_max < 4096:
+    while lut_bytes(n_max + 1 + xe, n_max + 1 + xd) <= budget and n_max < 4096:
         n_max += 1
-    if lut_bytes(n_min, n_min) > budget:
+    if lut_bytes(n_min + xe, n_min + xd) > budget:
         raise ParameterError(f"budget of {budget} bytes cannot hold the {n_min} aligned breakpoints per axis")
     if size is not None:
         if size < n_min:

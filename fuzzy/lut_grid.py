@@ -10,6 +10,12 @@ All breakpoints are integers in axis LSB (``q = x * scale``).
   intervals are moved to equidistribute the interpolation error: with the
   error of interval ``i`` modelled as ``E_i = C_i h_i**p``, the new density
   is ``C_i**(1/p)`` (a few damped iterations, keeping the best).
+
+Every grid then gets the **origin refinement** (:func:`origin_breakpoints`):
+the firmware's interpolation fraction has 8 bits, so a cell's output moves
+in steps of 1/256 of its span; the cells at the origin, where a balancing
+robot spends its time, are halved until that step is at most
+``ORIGIN_STEP`` counts (docs/fixed_point.md, section 5).
 """
 
 from __future__ import annotations
@@ -20,13 +26,16 @@ from typing import Callable
 import numpy as np
 
 from twsbr.errors import ParameterError
-from twsbr.fuzzy.lut_table import AXIS_MAX
+from twsbr.fuzzy.lut_table import AXIS_MAX, FRAC_ONE, bucket_shift
 from twsbr.fuzzy.sets import Variable
 
-__all__ = ["GRIDS", "axis_scale", "anchors", "uniform_breakpoints", "aligned_breakpoints",
-           "redistribute", "optimize_breakpoints"]
+__all__ = ["GRIDS", "ORIGIN_STEP", "axis_scale", "anchors", "uniform_breakpoints", "aligned_breakpoints",
+           "redistribute", "optimize_breakpoints", "origin_breakpoints"]
 
 GRIDS = ("uniform", "aligned", "optimized")
+#: Largest output step [PWM counts] per interpolation-fraction LSB (1/256 of a cell) in the cells at the
+#: origin, after the origin refinement.
+ORIGIN_STEP = 1.0 / 16
 
 
 def axis_scale(var: Variable, *, limit: int = AXIS_MAX) -> float:
@@ -192,3 +201,51 @@ def optimize_breakpoints(anchor_e: np.ndarray, anchor_d: np.ndarray, n_e: int, n
             new.append(redistribute(anc, n, cells=(bp.astype(float), rho)))
         be, bd = new
     return best[1], best[2]
+
+
+def origin_breakpoints(bp, values_at: Callable[[np.ndarray], np.ndarray], *,
+                       step: float = ORIGIN_STEP) -> np.ndarray:
+    """``bp`` with the cells on both sides of the origin halved until their output step is at most ``step``.
+
+    A table cell's output moves in steps of 1/256 of its span (the span: the
+    change of the output across the cell), the 8-bit interpolation fraction;
+    with the few wide cells an exactly linear surface needs, that step is a
+    count or more, a staircase a loop that dwells near the origin feels (a
+    PD as its exact table cost 4.8 % more than in floating point on the
+    default robot; docs/fixed_point.md, section 5). A breakpoint is added at
+    the origin when it is inside the range and not one yet; then, on each
+    side, the cell touching the origin is halved while its step exceeds
+    ``step`` and its halves stay at least one firmware bucket wide
+    (:func:`~twsbr.fuzzy.lut_table.bucket_shift`: the segment search then
+    still steps at most once).
+
+    Parameters
+    ----------
+    bp : array_like of int, shape (n,)
+        Strictly increasing breakpoints [axis LSB].
+    values_at : callable
+        ``q -> output`` along the axis through the origin: ``q`` int64
+        ndarray [axis LSB], output [PWM counts], same shape.
+    step : float
+        Target step [counts]; 0 returns ``bp`` unchanged.
+
+    Returns
+    -------
+    ndarray of int64
+        The breakpoints, strictly increasing, ``bp`` among them.
+    """
+    bp = np.unique(np.asarray(bp, dtype=np.int64))
+    if not step > 0 or not bp[0] < 0 < bp[-1]:
+        return bp
+    min_width = 1 << bucket_shift(bp[0], bp[-1])
+    pts = set(int(b) for b in bp) | {0}
+    f0 = float(np.asarray(values_at(np.zeros(1, dtype=np.int64)), dtype=float).ravel()[0])
+    for side in (-1, 1):
+        edge = int(bp[bp < 0].max()) if side < 0 else int(bp[bp > 0].min())
+        while abs(edge) >= 2 * min_width:
+            span = abs(float(np.asarray(values_at(np.array([edge], dtype=np.int64)), dtype=float).ravel()[0]) - f0)
+            if span <= step * FRAC_ONE:
+                break
+            edge = side * (abs(edge) // 2)
+            pts.add(edge)
+    return np.array(sorted(pts), dtype=np.int64)

@@ -18,8 +18,8 @@ import numpy as np
 
 from twsbr.errors import FileFormatError, ParameterError
 
-__all__ = ["FRAC_BITS", "FRAC_ONE", "TABLE_MAX", "AXIS_MAX", "Axis", "Lut", "reciprocals", "lookup",
-           "segment_fraction", "bilinear", "interp_weights", "grid_weights", "interpolate_grid"]
+__all__ = ["FRAC_BITS", "FRAC_ONE", "TABLE_MAX", "AXIS_MAX", "BUCKETS", "Axis", "Lut", "bucket_shift", "reciprocals",
+           "lookup", "segment_fraction", "bilinear", "interp_weights", "grid_weights", "interpolate_grid"]
 
 #: Bits of the interpolation fractions (a fraction runs 0..256).
 FRAC_BITS = 8
@@ -30,6 +30,23 @@ TABLE_MAX = 16383
 AXIS_MAX = 16384
 _RCP_MAX = 65535
 _RSH_MAX = 22
+
+
+#: The firmware's segment search starts from a bucket index of fewer than this many buckets per axis.
+BUCKETS = 128
+
+
+def bucket_shift(lo: int, hi: int) -> int:
+    """The firmware's bucket width ``2**shift`` [axis LSB] for an axis from ``lo`` to ``hi``.
+
+    The smallest ``shift`` with ``(hi - lo) >> shift < BUCKETS``. A segment
+    search steps forward at most once per bucket when no segment is
+    narrower than a bucket.
+    """
+    shift = 0
+    while ((int(hi) - int(lo)) >> shift) >= BUCKETS:
+        shift += 1
+    return shift
 
 
 def reciprocals(bp: np.ndarray) -> tuple[np.ndarray, int]:

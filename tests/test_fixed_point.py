@@ -75,7 +75,7 @@ def test_lut_json_round_trip_and_refusals(tmp_path, pd_program):
     assert back == prog
     doc = json.loads(path.read_text())
     assert doc["format"] == "twsbr.lut"
-    assert doc["c_constants"]["TWSBR_E_N"] == 15 and len(doc["lut"]["table"]) == 15
+    assert doc["c_constants"]["TWSBR_E_N"] == prog.lut.e.n == len(doc["lut"]["table"]) > 2
     doc["lsb"]["TWSBR_THETA_LSB_RAD"] = 2e-4
     write_json(tmp_path / "bad.json", "twsbr.lut", {k: v for k, v in doc.items() if k not in ("format", "version")})
     with pytest.raises(FileFormatError, match="THETA"):

@@ -83,11 +83,19 @@ def test_lut_json_sugeno_exact(tmp_path, capsys):
     heat = tmp_path / "heat.png"
     assert _cli(["lut", str(c), "-o", str(lut), "--json", "--plot", str(heat)]) == 0
     doc = json.loads(capsys.readouterr().out)
-    assert doc["exact"] and doc["met"] and doc["shape"] == [7, 7] and doc["max_error_lsb"] <= 1.0
+    # the exact table at the MF vertices, with the cells at the origin halved (the origin refinement)
+    assert doc["exact"] and doc["met"] and doc["shape"] == [13, 13] and doc["max_error_lsb"] <= 1.0
+    assert doc["origin_step"] == 1 / 16
     assert heat.exists()
     saved = json.loads(lut.read_text())
     assert saved["format"] == "twsbr.lut"
-    assert saved["lut"]["axes"][0]["breakpoints"] == [-16383, -10922, -5461, 0, 5461, 10922, 16383]
+    assert saved["lut"]["axes"][0]["breakpoints"] == [-16383, -10922, -5461, -2730, -1365, -682, 0, 682, 1365, 2730,
+                                                      5461, 10922, 16383]
+    assert _cli(["lut", str(c), "-o", str(lut), "--json", "--origin-step", "0"]) == 0
+    doc = json.loads(capsys.readouterr().out)
+    assert doc["shape"] == [7, 7] and doc["origin_step"] == 0
+    assert json.loads(lut.read_text())["lut"]["axes"][0]["breakpoints"] == [-16383, -10922, -5461, 0, 5461, 10922,
+                                                                            16383]
 
 
 @pytest.mark.slow

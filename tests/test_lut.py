@@ -8,22 +8,33 @@ import pytest
 from twsbr.errors import ParameterError
 from twsbr.fuzzy import preset
 from twsbr.fuzzy.lut import compile_lut, is_exact_bilinear, lut_bytes, minimax_values
-from twsbr.fuzzy.lut_grid import aligned_breakpoints, axis_scale, optimize_breakpoints, redistribute, \
-    uniform_breakpoints
-from twsbr.fuzzy.lut_table import FRAC_ONE, Axis, Lut, interpolate_grid, lookup, reciprocals, segment_fraction
+from twsbr.fuzzy.lut_grid import aligned_breakpoints, axis_scale, optimize_breakpoints, origin_breakpoints, \
+    redistribute, uniform_breakpoints
+from twsbr.fuzzy.lut_table import FRAC_ONE, Axis, Lut, bucket_shift, interpolate_grid, lookup, reciprocals, \
+    segment_fraction
 from twsbr.fuzzy.presets import symmetric_partition
 
 
 def test_sugeno_product_on_triangular_partitions_is_compiled_exactly():
     desc = preset("sugeno7x7")
     assert is_exact_bilinear(desc)
-    lut, rep = compile_lut(desc)
+    lut, rep = compile_lut(desc, origin_step=0)
     assert rep.exact and rep.met and rep.shape == (7, 7) and rep.solver == "none"
     assert lut.e.bp == (-16383, -10922, -5461, 0, 5461, 10922, 16383) == lut.d.bp
     assert rep.max_error_lsb <= 1.0          # the table itself: within 1 LSB (here exact)
     assert rep.fixed_max_error_counts <= 1.0  # the integer lookup with 8-bit fractions: within 1 count
     # nodes hold the Sugeno constants times Ku S, in 1/64 counts
     assert lut.value_shift == 6 and lut.table[3][3] == 0 and lut.table[6][6] == 255 * 64
+    # With the origin refinement (the default) the cells at the origin are halved three times
+    # (42.5 counts per 5461-wide cell -> 5.3 counts per 682, at most 1/16 count per fraction LSB),
+    # and the table stays exact.
+    fine, rep_fine = compile_lut(desc)
+    assert fine.e.bp == (-16383, -10922, -5461, -2730, -1365, -682, 0, 682, 1365, 2730, 5461, 10922, 16383) \
+        == fine.d.bp
+    assert rep_fine.exact and rep_fine.shape == (13, 13) and rep_fine.max_error_lsb <= 1.0
+    t = np.asarray(fine.table)
+    assert np.abs(np.diff(t[6, 5:8])).max() * fine.value_lsb / 256 <= 1 / 16  # the step at the origin
+    assert rep_fine.fixed_max_error_counts <= rep.fixed_max_error_counts
 
 
 def test_sugeno_with_non_uniform_partition_still_exact():
@@ -78,7 +89,7 @@ def test_default_mamdani_meets_one_percent_in_8k():
 
 @pytest.mark.slow
 def test_uniform_grid_misses_one_percent_at_8k():
-    lut, rep = compile_lut(preset("pd7x7"), grid="uniform", size=62)
+    lut, rep = compile_lut(preset("pd7x7"), grid="uniform", size=62, origin_step=0)
     assert rep.bytes <= 8192 and rep.max_error > 0.01
 
 
@@ -143,7 +154,7 @@ def test_reciprocals_and_fractions_exact_enough():
 
 def test_integer_lookup_matches_real_interpolation_at_nodes_and_is_close_inside():
     desc = preset("pd7x7")
-    lut, _ = compile_lut(desc, size=11, grid="aligned", check_points=200)
+    lut, _ = compile_lut(desc, size=11, grid="aligned", check_points=200, origin_step=0)
     be, bd = lut.e.bp_array, lut.d.bp_array
     E, D = np.meshgrid(be, bd, indexing="ij")
     v = lookup(lut, E.ravel(), D.ravel())
@@ -154,6 +165,29 @@ def test_integer_lookup_matches_real_interpolation_at_nodes_and_is_close_inside(
     span = np.abs(np.diff(lut.table_flat.reshape(11, 11), axis=0)).max() + np.abs(
         np.diff(lut.table_flat.reshape(11, 11), axis=1)).max()
     assert np.abs(lookup(lut, qe, qd) - real).max() <= span / 256 + 1.5
+
+
+def test_origin_refinement_halves_the_cells_at_the_origin_until_the_step_is_met():
+    bp = np.array([-16384, -8192, 0, 8192, 16384])
+    slope = 255 / 8192  # counts per axis LSB: 255 counts across the cell, a count per fraction LSB
+    out = origin_breakpoints(bp, lambda q: slope * q, step=1 / 16)
+    assert out.tolist() == [-16384, -8192, -4096, -2048, -1024, -512, 0, 512, 1024, 2048, 4096, 8192, 16384]
+    assert slope * 512 / FRAC_ONE <= 1 / 16 < slope * 1024 / FRAC_ONE
+    # A flat side is left alone; a surface steep only near the origin is refined until the step holds.
+    one_sided = origin_breakpoints(bp, lambda q: slope * np.maximum(q, 0), step=1 / 16)
+    assert one_sided.tolist() == [-16384, -8192, 0, 512, 1024, 2048, 4096, 8192, 16384]
+    steep = origin_breakpoints(bp, lambda q: 40 * np.tanh(q / 300.0), step=1 / 16)
+    inner = steep[steep > 0].min()
+    assert 40 * np.tanh(inner / 300.0) / FRAC_ONE <= 1 / 16 or inner < 2 * (1 << bucket_shift(-16384, 16384))
+    # No cell narrower than one firmware bucket (the segment search steps at most once), the origin
+    # added when missing, and step 0 (or no origin inside) leaves the grid alone.
+    deep = origin_breakpoints(bp, lambda q: 1e6 * q, step=1 / 16)
+    assert np.diff(deep).min() >= 1 << bucket_shift(-16384, 16384) == 512
+    assert 0 in origin_breakpoints(np.array([-16384, -5000, 6000, 16384]), lambda q: slope * q)
+    assert origin_breakpoints(bp, lambda q: slope * q, step=0).tolist() == bp.tolist()
+    assert origin_breakpoints(np.array([0, 100, 16384]), lambda q: slope * q).tolist() == [0, 100, 16384]
+    with pytest.raises(ParameterError, match="origin step"):
+        compile_lut(preset("sugeno7x7"), origin_step=-1)
 
 
 def test_lut_validation():
