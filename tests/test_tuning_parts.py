@@ -17,7 +17,7 @@ from twsbr.tuning.cost import FALL_PENALTY, CostSpec, RunCostAccumulator, aggreg
 from twsbr.tuning.ensemble import build_ensemble, parse_robust
 from twsbr.tuning.executor import chunk_bounds, evaluate, process_pool
 from twsbr.tuning.fastfis import fast_path, surface
-from twsbr.tuning.fixedbank import FixedFLCBank, axis_scale, candidate_program
+from twsbr.tuning.fixedbank import FixedFLCBank, axis_scale, candidate_lut, candidate_program
 from twsbr.tuning.linsim import linear_batch, simulate_linear
 from twsbr.tuning.modelfile import TuningModel, load_model, save_model
 from twsbr.tuning.optimizers import CMAES, DifferentialEvolution, StopSearch, compass_polish
@@ -250,6 +250,18 @@ def test_fixed_bank_bit_exact(name):
         u = bank.step_int(th, om, spd)
         for p, core in enumerate(cores):
             np.testing.assert_array_equal(u[p], core.step(th[p], om[p], spd[p]))
+
+
+def test_candidate_tables_get_the_compilers_origin_refinement():
+    desc = preset("sugeno7x7")
+    plain, fine = candidate_lut(desc, origin_step=0), candidate_lut(desc)
+    assert plain.e.n == 25 and set(plain.e.bp) < set(fine.e.bp) and fine.e.n > plain.e.n
+    t = np.asarray(fine.table)
+    i, j = fine.e.bp.index(0), fine.d.bp.index(0)
+    # the step per fraction LSB (1/256 of a cell) in the cells at the origin, along both axes
+    steps = [abs(t[i + s, j] - t[i, j]) for s in (-1, 1)] + [abs(t[i, j + s] - t[i, j]) for s in (-1, 1)]
+    assert max(steps) * fine.value_lsb / 256 <= 1 / 16
+    assert fine.e.bp[i + 1] < plain.e.bp[plain.e.bp.index(0) + 1]  # narrower cells there than the plain grid's
 
 
 def test_linear_model_sees_firmware_measurements():

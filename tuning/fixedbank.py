@@ -30,9 +30,8 @@ from twsbr.fuzzy.fixed_point import (
     FixedPointProgram,
     quantize,
 )
-from twsbr.fuzzy.lut_grid import anchors
-from twsbr.fuzzy.lut_table import AXIS_MAX
-from twsbr.fuzzy.lut_table import FRAC_BITS, FRAC_ONE, TABLE_MAX, Axis, Lut
+from twsbr.fuzzy.lut_grid import ORIGIN_STEP, anchors, origin_breakpoints
+from twsbr.fuzzy.lut_table import AXIS_MAX, FRAC_BITS, FRAC_ONE, TABLE_MAX, Axis, Lut
 from twsbr.plant.control import Controller, Measurements
 from twsbr.tuning.fastfis import surface
 
@@ -75,7 +74,7 @@ def axis_scale(var, *, limit: int = AXIS_MAX) -> float:
     return float(scales[hit[0]]) if hit.size else float(np.floor(a0))
 
 
-def candidate_lut(desc, *, subdiv: int = 4) -> Lut:
+def candidate_lut(desc, *, subdiv: int = 4, origin_step: float = ORIGIN_STEP) -> Lut:
     """A vertex-aligned table of ``desc``'s fuzzy term, values sampled from the exact surface.
 
     Parameters
@@ -83,12 +82,18 @@ def candidate_lut(desc, *, subdiv: int = 4) -> Lut:
     desc : ControllerDescription
     subdiv : int
         Pieces per MF-vertex interval.
+    origin_step : float
+        The origin refinement's target [counts], as in :func:`twsbr.fuzzy.lut.compile_lut`.
     """
     fis = desc.fis
     ve, vd = fis.inputs
     se, sd = axis_scale(ve), axis_scale(vd)
-    be = _refine(anchors(ve, se), subdiv)
-    bd = _refine(anchors(vd, sd), subdiv)
+    gain = desc.Ku * desc.full_scale
+    # The compiler's origin refinement (twsbr.fuzzy.lut_grid.origin_breakpoints), on the sampled surface.
+    be = origin_breakpoints(_refine(anchors(ve, se), subdiv), lambda q: gain * surface(fis, q / se, 0.0 * q),
+                            step=origin_step)
+    bd = origin_breakpoints(_refine(anchors(vd, sd), subdiv), lambda q: gain * surface(fis, 0.0 * q, q / sd),
+                            step=origin_step)
     if fis.kind == "mamdani":
         bound = max(abs(fis.output.lo), abs(fis.output.hi))
     elif fis.defuzz == "wtaver":
@@ -98,15 +103,15 @@ def candidate_lut(desc, *, subdiv: int = 4) -> Lut:
     k = _value_shift(desc.Ku * desc.full_scale * bound)
     lsb = 2.0**-k
     E, D = np.meshgrid(be / se, bd / sd, indexing="ij")
-    vals = desc.Ku * desc.full_scale * surface(fis, E, D)
+    vals = gain * surface(fis, E, D)
     table = np.clip(np.floor(vals / lsb + 0.5), -TABLE_MAX, TABLE_MAX).astype(np.int64)
     return Lut(e=Axis(ve.name, se, tuple(int(v) for v in be)), d=Axis(vd.name, sd, tuple(int(v) for v in bd)),
                table=table, value_shift=k, grid="aligned-sampled")
 
 
-def candidate_program(desc, *, subdiv: int = 4) -> FixedPointProgram:
+def candidate_program(desc, *, subdiv: int = 4, origin_step: float = ORIGIN_STEP) -> FixedPointProgram:
     """The fixed-point program of ``desc`` around :func:`candidate_lut`."""
-    return FixedPointProgram.from_description(desc, candidate_lut(desc, subdiv=subdiv))
+    return FixedPointProgram.from_description(desc, candidate_lut(desc, subdiv=subdiv, origin_step=origin_step))
 
 
 def measurements_to_int(meas: Measurements):
