@@ -130,10 +130,10 @@ def test_recovers_where_the_best_pd_recovers(outcomes, name, robot):
 
 
 # OPEN (tuning issue): the PD baseline is the same search with the refinement in the PD space
-# (twsbr.tuning.refine). Where the global search's PD leaves the band late (prbs, validation) the
-# tuned FLC is well below it; where that PD is already good, the 5-dimensional PD refinement ends
-# slightly below the 19-dimensional FLC refinement in the same generations (last run: multisine
-# FLC 0.2078 against 0.2027 / 0.2054 fixed; added_mass 0.1825 against 0.1805 / 0.1865). The test
+# (twsbr.tuning.refine). The outcome is close to a coin flip per dataset and seed: over seeds 1-4
+# the tuned FLC is no higher than the float PD baseline on 11 of 16 dataset/seed pairs (last run,
+# seed 1: prbs 0.1988 against 0.2093 / 0.2010 fixed, multisine 0.1974 against 0.2027 / 0.2046,
+# added_mass 0.1831 against 0.1805 / 0.1810, validation 0.2694 against 0.2729 / 0.2647). The test
 # still runs and reports the costs; it is not counted as met. See the tuning issue's closing note.
 @pytest.mark.xfail(strict=False, reason="open: the tuned FLC's cost is not always below the full-budget PD's")
 @pytest.mark.parametrize("name", _datasets())
