@@ -39,6 +39,24 @@ def test_parse_scenarios():
             parse_scenarios(bad)
 
 
+def test_quantity_and_the_parsers_built_on_it():
+    from twsbr.tuning.plan import parse_budget
+    from twsbr.tuning.quantity import quantity
+
+    units = {"s": 1.0, "m": 60.0, "min": 60.0}
+    assert quantity("2min", units) == quantity(" 2 M ", units) == 120.0 and quantity("90", units) == 90.0
+    for bad in ("x", "inf", "2h", ""):
+        with pytest.raises(ValueError):
+            quantity(bad, units)
+    assert parse_budget("1.5m") == 90.0 and parse_budget(60) == 60.0
+    for bad in ("nan", "-1s", "0", "fast"):
+        with pytest.raises(ParameterError, match="--budget"):
+            parse_budget(bad)
+    assert parse_robust("mass=+50%,Ku=±20%").ku == (-0.2, 0.2)
+    with pytest.raises(ParameterError, match="--robust"):
+        parse_robust("mass=inf%")
+
+
 def test_push_matches_plant_impulse():
     from twsbr.plant.scenario import push_from_impulse
 

@@ -28,6 +28,7 @@ from scipy.stats import chi2
 from twsbr.errors import ParameterError
 from twsbr.plant.params import RobotParams
 from twsbr.tuning.modelfile import TuningModel
+from twsbr.tuning.quantity import quantity
 
 __all__ = ["RobustSpec", "Ensemble", "parse_robust", "build_ensemble", "DEFAULT_ROBUST"]
 
@@ -88,16 +89,10 @@ def _percent(text: str, what: str) -> tuple[float, ...]:
         if t.startswith(pm):
             t, sym = t[len(pm):], True
             break
-    if t.endswith("%"):
-        t, scale = t[:-1], 0.01
-    else:
-        scale = 1.0
     try:
-        v = float(t) * scale
+        v = quantity(t, {"%": 0.01})
     except ValueError:
-        raise ParameterError(f"--robust {what}={text!r}: expected a change like +50% or ±20%") from None
-    if not math.isfinite(v):
-        raise ParameterError(f"--robust {what}={text!r}: not finite")
+        raise ParameterError(f"--robust {what}={text!r}: expected a finite change like +50% or ±20%") from None
     return (-abs(v), abs(v)) if sym else (v,)
 
 

@@ -17,6 +17,7 @@ import numpy as np
 
 from twsbr.errors import ParameterError
 from twsbr.tuning.problem import MODELS
+from twsbr.tuning.quantity import quantity
 
 __all__ = ["COMPILE_SECONDS", "COST_MODEL", "SearchPlan", "parse_budget"]
 
@@ -41,21 +42,10 @@ _PHASE_SHARE = {"linear": 0.4, "nonlinear": 0.45, "polish": 0.15}
 
 def parse_budget(text) -> float:
     """``"60s"``, ``"2m"``, ``"90"`` -> seconds."""
-    if isinstance(text, (int, float)):
-        value = float(text)
-    else:
-        t = str(text).strip().lower()
-        scale = 1.0
-        if t.endswith("min"):
-            t, scale = t[:-3], 60.0
-        elif t.endswith("m"):
-            t, scale = t[:-1], 60.0
-        elif t.endswith("s"):
-            t = t[:-1]
-        try:
-            value = float(t) * scale
-        except ValueError:
-            raise ParameterError(f"--budget {text!r}: expected seconds, e.g. 60s or 2m") from None
+    try:
+        value = float(text) if isinstance(text, (int, float)) else quantity(text, {"s": 1.0, "m": 60.0, "min": 60.0})
+    except ValueError:
+        raise ParameterError(f"--budget {text!r}: expected seconds, e.g. 60s or 2m") from None
     if not (math.isfinite(value) and value > 0):
         raise ParameterError(f"--budget must be > 0 s, got {text!r}")
     return value

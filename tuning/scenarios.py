@@ -24,6 +24,7 @@ import numpy as np
 
 from twsbr.errors import ParameterError
 from twsbr.plant.params import RobotParams
+from twsbr.tuning.quantity import quantity
 
 __all__ = ["Scenario", "parse_scenarios", "initial_states", "push_velocity", "DEFAULT_SCENARIOS"]
 
@@ -92,19 +93,10 @@ class Scenario:
 
 
 def _number(text: str, what: str) -> float:
-    text = text.strip()
-    scale = 1.0
-    if text.endswith("deg"):
-        text, scale = text[:-3], math.pi / 180.0
-    elif text.endswith("rad"):
-        text = text[:-3]
     try:
-        value = float(text) * scale
+        return quantity(text, {"deg": math.pi / 180.0, "rad": 1.0})
     except ValueError:
-        raise ParameterError(f"scenario {what}: {text!r} is not a number") from None
-    if not math.isfinite(value):
-        raise ParameterError(f"scenario {what}: {text!r} is not finite")
-    return value
+        raise ParameterError(f"scenario {what}: {text.strip()!r} is not a finite number") from None
 
 
 def parse_scenarios(text: str | None) -> tuple[Scenario, ...]:
