@@ -70,7 +70,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def _fmt_matrix(name: str, M: np.ndarray, cols) -> list[str]:
     lines = [f"{name}:", "  " + " ".join(f"{c:>13}" for c in cols)]
     for i, row in enumerate(M):
-        lines.append(f"  " + " ".join(f"{v:13.6g}" for v in row) + f"   {STATE_NAMES[i]}")
+        lines.append("  " + " ".join(f"{v:13.6g}" for v in row) + f"   {STATE_NAMES[i]}")
     return lines
 
 
@@ -101,7 +101,7 @@ def run(args: argparse.Namespace) -> int:
     for name, value in params.to_dict().items():
         lines.append(f"  {name:8s} {value:12.6g}  {PARAM_UNITS[name]}")
     lines.append("")
-    lines.append(f"Linearization at the upright equilibrium; state [x, theta, v, omega], u in PWM counts")
+    lines.append("Linearization at the upright equilibrium; state [x, theta, v, omega], u in PWM counts")
     lm = linearize(params, rate=args.rate)
     lines += _fmt_matrix("Ac", lm.Ac, STATE_NAMES)
     lines += _fmt_matrix("Bc", lm.Bc, ["u"])

@@ -107,8 +107,6 @@ def test_hanging_robot_black_box_only(tmp_path, capsys):
     bb = doc["blackbox"]
     assert bb["order"] >= 2 and bb["dt"] == pytest.approx(0.0488, abs=0.003)
     # The pendulum about theta = pi is stable: every black-box pole inside the unit circle.
-    import numpy as np
-
     assert max(abs(complex(*z)) for z in bb["poles"]) < 1.0 + 1e-9
     assert doc["fit"]["theta_k1"] > 50
     assert json.loads(out_model.read_text())["orientation"] == "hanging"

@@ -10,7 +10,6 @@ parameters are drawn away from the defaults.
 from __future__ import annotations
 
 import json
-import math
 
 import numpy as np
 import pytest

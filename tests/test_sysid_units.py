@@ -10,7 +10,6 @@ import pandas as pd
 import pytest
 
 from twsbr.errors import FileFormatError, IdentificationError
-from twsbr.plant import RobotParams
 from twsbr.plant.linear import c2d_zoh
 from twsbr.sysid.blackbox import PBSID, predict_kstep
 from twsbr.sysid.diagnostics import check_log, excitation_order, feedback_fraction, orientation
