@@ -1,0 +1,64 @@
+"""Experiment: the tuning issue's cost target over seeds and budgets.
+
+For each bundled dataset and seed: identify the robot from its log as
+``tests/test_tuning_targets.py`` does, tune the FLC (``FlcTuner.fit``) and the PD
+baseline at equal budget (``FlcTuner.fit_pd``), and print the reported costs
+(FLC, compiled table in fixed point; PD in float / as its exact table in fixed
+point; the global search's PD) and whether the FLC is no higher than the PD.
+The pairs run in two worker processes.
+
+    python benchmarks/experiments/targets_over_seeds.py [--datasets prbs,validation] [--seeds 1,2,3,4] [--budget 60s]
+"""
+
+import argparse
+import concurrent.futures as cf
+import multiprocessing
+
+
+def _model(name):
+    from twsbr.datasets import bundled
+    from twsbr.plant.params import load_robot
+    from twsbr.sysid.pipeline import identify
+    from twsbr.tuning import TuningModel
+
+    df, _ = bundled.load(name)
+    truth, _extra = load_robot(bundled.robot_file(name))
+    known = truth.replace(l=0.02, Jc=7.8e-4, Ku=2.5e-3, mu0=0.1, mu1=0.0107, dead=8.0, coulomb=0.002)
+    return TuningModel.from_identification(identify(df, known=known), source=name)
+
+
+def _pair(job):
+    from twsbr.tuning import FlcTuner
+
+    name, seed, budget = job
+    model = _model(name)
+    tuner = FlcTuner(budget=budget, seed=seed)
+    flc = tuner.fit(model)
+    pd = tuner.fit_pd(model)
+    return {"name": name, "seed": seed, "flc": flc.cost, "pd": pd.cost, "pd_fixed": pd.fixed_cost,
+            "global": flc.pd.cost, "global_fixed": flc.pd.fixed_cost, "truncated": flc.truncated}
+
+
+def main():
+    from twsbr.datasets import bundled
+
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--datasets", default=",".join(bundled.names()))
+    ap.add_argument("--seeds", default="1,2,3,4")
+    ap.add_argument("--budget", default="60s")
+    args = ap.parse_args()
+    jobs = [(n, int(s), args.budget) for s in args.seeds.split(",") for n in args.datasets.split(",")]
+    held = 0
+    print(f"{'dataset':<11} {'seed':>4} {'FLC':>7} {'PD float':>8} {'PD fixed':>8} {'global PD':>9}  FLC <= PD float")
+    with cf.ProcessPoolExecutor(max_workers=2, mp_context=multiprocessing.get_context("forkserver")) as pool:
+        for o in pool.map(_pair, jobs):
+            ok = o["flc"] <= o["pd"]
+            held += ok
+            print(f"{o['name']:<11} {o['seed']:>4} {o['flc']:>7.4f} {o['pd']:>8.4f} {o['pd_fixed']:>8.4f} "
+                  f"{o['global']:>9.4f}  {'yes' if ok else 'no'}{' (truncated)' if o['truncated'] else ''}",
+                  flush=True)
+    print(f"FLC no higher than the float PD baseline on {held} of {len(jobs)} dataset/seed pairs")
+
+
+if __name__ == "__main__":
+    main()
