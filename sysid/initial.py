@@ -37,7 +37,7 @@ from twsbr.errors import IdentificationError
 from twsbr.plant.actuator import effective_pwm
 from twsbr.plant.dynamics import COULOMB_EPS
 from twsbr.plant.params import RobotParams
-from twsbr.sysid.measurements import Observations, reconstruct_states, smooth
+from twsbr.sysid.measurements import reconstruct_states, smooth
 
 __all__ = ["InitialEstimate", "EquationErrorLS", "regressors"]
 
@@ -134,7 +134,6 @@ class EquationErrorLS:
         return parts
 
     def _columns(self, parts, dead):
-        A_all, b_all, n1 = [], [], 0
         R = self.known.R
         blocks1, blocks2, rhs1, rhs2 = [], [], [], []
         for A, b, ob, sl in parts:

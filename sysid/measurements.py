@@ -23,7 +23,7 @@ robot's acceleration) for the initial estimate and the initial states.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
 import numpy as np
 import pandas as pd
@@ -31,7 +31,7 @@ from scipy.signal import butter, sosfiltfilt
 
 from twsbr.errors import IdentificationError
 from twsbr.plant.params import RobotParams
-from twsbr.plant.sensors import ACCEL_LSB_PER_G, G_STANDARD, GYRO_LSB_PER_RAD_S
+from twsbr.plant.sensors import G_STANDARD, GYRO_LSB_PER_RAD_S
 
 __all__ = [
     "SensorSetup",

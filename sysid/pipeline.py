@@ -31,7 +31,7 @@ from twsbr.plant.linear import LinearModel, linearize
 from twsbr.plant.params import PARAM_UNITS, RobotParams
 from twsbr.plant.sensors import SensorConfig
 from twsbr.sysid.blackbox import PBSID, BlackBoxModel, one_step_residuals, predict_kstep
-from twsbr.sysid.diagnostics import LogDiagnostics, check_log
+from twsbr.sysid.diagnostics import check_log
 from twsbr.sysid.greybox import NUISANCE, PHYSICAL, GreyBoxEstimator, GreyBoxResult, base_name, refit_nuisance
 from twsbr.sysid.initial import EquationErrorLS
 from twsbr.sysid.measurements import SensorSetup, observations

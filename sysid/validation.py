@@ -23,7 +23,7 @@ from scipy import signal, stats
 
 from twsbr.plant.params import RobotParams
 from twsbr.sysid.greybox import GreyBoxEstimator, GreyBoxResult, Windows, simulate_windows
-from twsbr.sysid.measurements import Observations, estimate_filter_weight, reconstruct_states
+from twsbr.sysid.measurements import estimate_filter_weight, reconstruct_states
 
 __all__ = [
     "nrmse_fit",
