@@ -26,7 +26,7 @@ def test_sugeno_product_on_triangular_partitions_is_compiled_exactly():
     # nodes hold the Sugeno constants times Ku S, in 1/64 counts
     assert lut.value_shift == 6 and lut.table[3][3] == 0 and lut.table[6][6] == 255 * 64
     # With the origin refinement (the default) the cells at the origin are halved three times
-    # (42.5 counts per 5461-wide cell -> 5.3 counts per 682, at most 1/16 count per fraction LSB),
+    # (85 counts across a 5461-wide cell -> 10.6 across 682, 0.04 count per fraction LSB <= 1/16),
     # and the table stays exact.
     fine, rep_fine = compile_lut(desc)
     assert fine.e.bp == (-16383, -10922, -5461, -2730, -1365, -682, 0, 682, 1365, 2730, 5461, 10922, 16383) \
