@@ -20,10 +20,7 @@ import sys
 
 import numpy as np
 
-from twsbr.datasets import bundled
-from twsbr.plant.params import load_robot
-from twsbr.sysid.pipeline import identify
-from twsbr.tuning import FlcTuner, TuningModel
+from twsbr.tuning import FlcTuner
 from twsbr.tuning.executor import evaluate
 from twsbr.tuning.fixedbank import candidate_program
 from twsbr.tuning.optimizers import CMAES
@@ -31,12 +28,7 @@ from twsbr.tuning.problem import TuningProblem
 from twsbr.tuning.refine import generation_seed
 from twsbr.tuning.verify import ProgramSpace, Verifier
 
-
-def _model(name: str) -> TuningModel:
-    df, _ = bundled.load(name)
-    truth, _ = load_robot(bundled.robot_file(name))
-    known = truth.replace(l=0.02, Jc=7.8e-4, Ku=2.5e-3, mu0=0.1, mu1=0.0107, dead=8.0, coulomb=0.002)
-    return TuningModel.from_identification(identify(df, known=known), source=name)
+from identified import identified_model  # benchmarks/experiments/identified.py
 
 
 def main(argv=None) -> int:
@@ -47,7 +39,7 @@ def main(argv=None) -> int:
     ap.add_argument("--sets", type=int, default=4)
     ap.add_argument("--seed", type=int, default=1)
     args = ap.parse_args(argv)
-    model = _model(args.dataset)
+    model = identified_model(args.dataset)
     tuner = FlcTuner(budget="60s", seed=args.seed)
     st = tuner._setup(model)  # the tuner's own ensemble, spaces, plan and problems
     flc, pd, common = st.flc_space, st.pd_space, st.common

@@ -15,23 +15,12 @@ import concurrent.futures as cf
 import multiprocessing
 
 
-def _model(name):
-    from twsbr.datasets import bundled
-    from twsbr.plant.params import load_robot
-    from twsbr.sysid.pipeline import identify
-    from twsbr.tuning import TuningModel
-
-    df, _ = bundled.load(name)
-    truth, _extra = load_robot(bundled.robot_file(name))
-    known = truth.replace(l=0.02, Jc=7.8e-4, Ku=2.5e-3, mu0=0.1, mu1=0.0107, dead=8.0, coulomb=0.002)
-    return TuningModel.from_identification(identify(df, known=known), source=name)
-
-
 def _pair(job):
+    from identified import identified_model
     from twsbr.tuning import FlcTuner
 
     name, seed, budget = job
-    model = _model(name)
+    model = identified_model(name)
     tuner = FlcTuner(budget=budget, seed=seed)
     flc = tuner.fit(model)
     pd = tuner.fit_pd(model)
