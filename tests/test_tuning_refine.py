@@ -41,6 +41,8 @@ def test_every_call_of_the_objective_sees_new_noise_shared_by_its_candidates(com
     assert b[0] != a[0]                       # the next call: other noise
     fixed = TuningProblem(space, model="nonlinear", horizon=1.0, **{**common, "seed": generation_seed(5, 1)})
     assert fixed.evaluate(x[None])[0] == b[0]  # call k is generation k's noise
+    later = _FreshNoise(space, common, 1.0, None, first=1)
+    assert later(x[None])[0] == b[0]           # a continued refinement starts at its first generation
 
 
 def test_refine_is_deterministic_and_returns_distinct_candidates_in_the_box(common):

@@ -11,6 +11,7 @@ from twsbr.errors import FileFormatError, ParameterError
 from twsbr.fuzzy.description import load_controller, save_controller
 from twsbr.plant import RobotParams
 from twsbr.tuning.modelfile import TuningModel, save_model
+from twsbr.tuning.plan import split_refinement
 from twsbr.tuning.tuner import COST_MODEL, FlcTuner, SearchPlan, TuneResult, parse_budget
 
 SMALL = SearchPlan(popsize=6, pd_linear=2, pd_nonlinear=1, pd_polish=1, refine=2, finalists=2)
@@ -49,10 +50,40 @@ def test_result_contents_and_round_trip(small_result):
     assert r.lut_report["exact"] and r.lut_report["met"]      # Sugeno: exact table
     phases = {g.phase for g in r.history}
     assert {"pd/linear", "pd/nonlinear", "pd/polish", "flc/refine"} <= phases
+    assert "pd/refine" not in phases                          # 2 generations: all the FLC's
     d = json.loads(json.dumps(r.to_dict()))
     back = TuneResult.from_dict(d)
     assert back.to_dict() == r.to_dict()
     assert len(r.ensemble) == 3 and len(r.scenarios) == 2
+
+
+def test_fit_refines_the_pd_as_fit_pd_does_then_the_flc(model):
+    plan = SearchPlan(popsize=6, pd_linear=2, pd_nonlinear=1, pd_polish=1, refine=4, finalists=2)
+    tuner = FlcTuner(seed=3, **{**OPTS, "plan": plan})
+    r = tuner.fit(model)
+    pd = tuner.fit_pd(model)
+    g_pd, g_flc = split_refinement(plan.refine, tuner.pd_refine_share)
+    assert (g_pd, g_flc) == (2, 1)
+    mine = [g for g in r.pd.history if g.phase == "pd/refine"]
+    theirs = [g for g in pd.history if g.phase == "pd/refine"]
+    # A refinement of g generations: its start, then g + 1 populations.
+    assert len(mine) == g_pd + 2 and len(theirs) == plan.refine + 2
+    assert mine == theirs[: len(mine)]  # fit_pd's refinement, stopped after the PD part
+    assert len([g for g in r.flc.history if g.phase == "flc/refine"]) == g_flc + 2
+    # The FLC part started from the best PD, and that PD's exact FLC is a finalist.
+    assert r.finalists[-1]["kind"] == "pd-equivalent"
+    assert r.pd.cost == pytest.approx(r.pd.search_cost + r.pd.verify_constraint
+                                      + r.cost_spec.w_band * r.pd.verify_band)
+
+
+def test_the_refinement_split():
+    assert split_refinement(14, 0.5) == (7, 6)
+    assert split_refinement(14, 0.0) == (0, 14)
+    assert split_refinement(14, 0.9) == (12, 1)   # the FLC keeps a generation
+    assert split_refinement(2, 0.5) == (0, 2)     # too small to split
+    for refine in range(2, 40):
+        g_pd, g_flc = split_refinement(refine, 0.5)
+        assert g_flc >= 1 and (g_pd == 0 and g_flc == refine or g_pd + g_flc + 1 == refine)
 
 
 def test_budget_becomes_a_fixed_plan():
@@ -73,7 +104,7 @@ def test_budget_becomes_a_fixed_plan():
 
 def test_bad_options(model):
     for kw in ({"tune": "gains,shapes"}, {"against": "quantum"}, {"robust": "mass"}, {"start": "nope"},
-               {"horizon": 0.1}):
+               {"horizon": 0.1}, {"pd_refine_share": 1.0}, {"pd_refine_share": "half"}):
         with pytest.raises(ParameterError):
             FlcTuner(**{**OPTS, **kw}).fit(model)
 

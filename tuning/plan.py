@@ -19,7 +19,7 @@ from twsbr.errors import ParameterError
 from twsbr.tuning.problem import MODELS
 from twsbr.tuning.quantity import quantity
 
-__all__ = ["COMPILE_SECONDS", "COST_MODEL", "SearchPlan", "parse_budget"]
+__all__ = ["COMPILE_SECONDS", "COST_MODEL", "SearchPlan", "parse_budget", "split_refinement"]
 
 #: Cost model of one generation, ``steps * (a + b * runs) + candidates * c`` seconds, per
 #: model: (a [s/tick], b [s/(run tick)], c [s/candidate]), where ``runs`` counts every
@@ -62,8 +62,9 @@ class SearchPlan:
     pd_linear, pd_nonlinear, pd_polish : int
         Generations (polish: compass iterations) of the global search, the best-PD stage.
     refine : int
-        Generations of the refinement (:mod:`twsbr.tuning.refine`): of the FLC in
-        :meth:`FlcTuner.fit`, of the PD in :meth:`FlcTuner.fit_pd`.
+        Generations of the refinement (:mod:`twsbr.tuning.refine`): in
+        :meth:`FlcTuner.fit`, of the PD then of the FLC (:func:`split_refinement`);
+        in :meth:`FlcTuner.fit_pd`, all of the PD.
     finalists : int
         FLC candidates of the refinement ranked in the verification before the table compile.
     """
@@ -99,7 +100,8 @@ class SearchPlan:
 
     @classmethod
     def from_budget(cls, seconds: float, *, runs: int, steps_linear: int, steps_nonlinear: int,
-                    n_pd: int, n_flc: int, against=MODELS, popsize: int | None = None) -> "SearchPlan":
+                    n_pd: int, n_flc: int, against=MODELS, popsize: int | None = None, settle_runs: int = 0,
+                    steps_settle: int = 0) -> "SearchPlan":
         """The plan that fits ``seconds`` under :data:`COST_MODEL` (deterministic).
 
         Parameters
@@ -116,9 +118,13 @@ class SearchPlan:
             Models searched (``linear``, ``nonlinear``).
         popsize : int, optional
             Default: 16, or 24 above 12 dimensions.
+        settle_runs, steps_settle : int
+            Settling-target runs per candidate in the global search's nonlinear generations and
+            polish (``FlcTuner(search_settle=...)``), and their ticks.
         """
         pop = int(popsize or (24 if n_flc > 12 else 16))
         gen_time = _generation_time(runs, steps_linear, steps_nonlinear)
+        search_time = _generation_time(runs, steps_linear, steps_nonlinear, steps_settle, settle_runs)
         out = {"popsize": pop, "finalists": 6}
         budget = max(seconds - _verification_time(gen_time, out["finalists"]), 0.0)
         share = budget * _STAGE_SHARE["pd"]
@@ -129,8 +135,8 @@ class SearchPlan:
             nl_share = 0.0
         # Each global phase also evaluates an initial population (+1 generation).
         lin = int(share * lin_share / gen_time("linear", pop)) - 1 if lin_share else 0
-        nl = int(share * nl_share / gen_time("nonlinear", pop)) - 1 if nl_share else 0
-        pol = int(share * _PHASE_SHARE["polish"] / gen_time("nonlinear", 2 * n_pd))
+        nl = int(share * nl_share / search_time("nonlinear", pop)) - 1 if nl_share else 0
+        pol = int(share * _PHASE_SHARE["polish"] / search_time("nonlinear", 2 * n_pd))
         out["pd_linear"] = max(lin, 2) if lin_share else 0
         out["pd_nonlinear"] = max(nl, 1) if nl_share else 0
         out["pd_polish"] = max(pol, 1)
@@ -139,30 +145,70 @@ class SearchPlan:
         return cls(**out)
 
     def estimate(self, *, runs: int, steps_linear: int, steps_nonlinear: int, n_pd: int, n_flc: int,
-                 against=MODELS) -> float:
-        """Estimated seconds of the plan under :data:`COST_MODEL`."""
+                 against=MODELS, settle_runs: int = 0, steps_settle: int = 0) -> float:
+        """Estimated seconds of the plan under :data:`COST_MODEL` (arguments as :meth:`from_budget`'s)."""
         gen_time = _generation_time(runs, steps_linear, steps_nonlinear)
+        search_time = _generation_time(runs, steps_linear, steps_nonlinear, steps_settle, settle_runs)
         total = _verification_time(gen_time, self.finalists)
         if "linear" in against:
             total += (self.pd_linear + 1) * gen_time("linear", self.popsize)
         if "nonlinear" in against:
-            total += (self.pd_nonlinear + 1) * gen_time("nonlinear", self.popsize)
-        total += self.pd_polish * gen_time("nonlinear", 2 * n_pd)
+            total += (self.pd_nonlinear + 1) * search_time("nonlinear", self.popsize)
+        total += self.pd_polish * search_time("nonlinear", 2 * n_pd)
         return total + (self.refine + 2) * gen_time("nonlinear", self.popsize)
 
 
-def _generation_time(runs: int, steps_linear: int, steps_nonlinear: int):
-    """``gen_time(model, P)``: modelled seconds of one generation of ``P`` candidates (:data:`COST_MODEL`)."""
+def split_refinement(refine: int, share: float) -> tuple[int, int]:
+    """Generations of :meth:`FlcTuner.fit`'s refinement in the PD space and in the FLC space.
+
+    Parameters
+    ----------
+    refine : int
+        The plan's refinement generations (:attr:`SearchPlan.refine`).
+    share : float
+        Share of them in the PD space, in [0, 1).
+
+    Returns
+    -------
+    (g_pd, g_flc) : tuple of int
+        ``g_pd = round(share * refine)``, at most ``refine - 2``, and ``g_flc = refine - g_pd - 1``:
+        a refinement of ``g`` generations evaluates its start points and then ``g + 1``
+        populations, so the two parts evaluate ``refine + 1`` populations, as
+        :meth:`FlcTuner.fit_pd`'s one refinement of ``refine`` generations does. With ``g_pd``
+        0 (a small share or plan) the whole refinement is the FLC's.
+    """
+    refine = int(refine)
+    g_pd = min(int(round(float(share) * refine)), refine - 2)
+    if g_pd < 1:
+        return 0, refine
+    return g_pd, refine - g_pd - 1
+
+
+def _generation_time(runs: int, steps_linear: int, steps_nonlinear: int, steps_settle: int = 0,
+                     settle_runs: int = 0):
+    """``gen_time(model, P)``: modelled seconds of one generation of ``P`` candidates (:data:`COST_MODEL`);
+    a nonlinear generation with ``settle_runs`` settling-target runs per candidate also runs that
+    batch of ``steps_settle`` ticks."""
     def gen_time(model: str, P: int) -> float:
         a, b, c = COST_MODEL[model]
         steps = steps_linear if model == "linear" else steps_nonlinear
-        return steps * (a + b * P * runs) + P * c
+        t = steps * (a + b * P * runs) + P * c
+        if model == "nonlinear" and settle_runs > 0:
+            t += steps_settle * (a + b * P * settle_runs)
+        return t
     return gen_time
 
 
+#: PD candidates of a held-out pick (``FlcTuner(heldout_pd=4)``).
+_PICK = 4
+
+
 def _verification_time(gen_time, finalists: int) -> float:
-    """The verification's up-front charge: the finalists on 5 s and 30 s runs, and the table compiles."""
-    return 7 * gen_time("nonlinear", finalists) + 2 * COMPILE_SECONDS
+    """The verification's up-front charge: the finalists on 5 s and 30 s runs, the table compiles,
+    and the held-out picks of the best PD: after the global search, and after the PD refinement
+    (its start's scores are known, so one point fewer)."""
+    picks = 7 * gen_time("nonlinear", _PICK) + 7 * gen_time("nonlinear", _PICK - 1)
+    return 7 * gen_time("nonlinear", finalists) + picks + 2 * COMPILE_SECONDS
 
 
 def _generations(plan: SearchPlan, against) -> int:

@@ -21,11 +21,14 @@ generation, as candidates for the tuner's held-out verification
 measured in ``docs/tuning.md`` ("Refinement on fresh noise";
 ``benchmarks/experiments/refine_fresh_noise.py``).
 
-The same refinement, with the same generations and noise, refines the best
-PD in the PD space (:meth:`twsbr.tuning.FlcTuner.fit_pd`, the PD baseline at
-equal budget) and the FLC in the FLC space (:meth:`twsbr.tuning.FlcTuner.fit`):
-the FLC space contains the PD (its first start point, :meth:`FlcSpace.from_pd
-<twsbr.tuning.space.FlcSpace.from_pd>`, acts as the PD up to the output
+The same refinement refines the PD in the PD space and the FLC in the FLC
+space. :meth:`twsbr.tuning.FlcTuner.fit_pd` (the PD baseline at equal
+budget) spends all its generations on the PD. :meth:`twsbr.tuning.FlcTuner.fit`
+spends the first part on the PD -- the same generations on the same noise,
+so it stops where ``fit_pd``'s refinement is at that generation -- and the
+rest on the FLC, on the noise that follows (``first_generation``). The FLC
+part starts from the FLC that acts as the best PD (:meth:`FlcSpace.from_pd
+<twsbr.tuning.space.FlcSpace.from_pd>`: the PD up to the output
 saturation), so what the FLC gains over the PD is the fuzzy surface's.
 """
 
@@ -58,12 +61,12 @@ def generation_seed(seed: int, generation: int) -> int:
 class _FreshNoise:
     """The batched objective of the refinement: call ``k`` is scored on generation ``k``'s noise."""
 
-    def __init__(self, space, common: dict, horizon: float, executor):
+    def __init__(self, space, common: dict, horizon: float, executor, first: int = 0):
         self.space = space
         self.common = common
         self.horizon = horizon
         self.executor = executor
-        self.calls = 0
+        self.calls = int(first)
 
     def __call__(self, X: np.ndarray) -> np.ndarray:
         seed = generation_seed(self.common["seed"], self.calls)
@@ -101,7 +104,8 @@ class Refinement:
 
 
 def refine(space, starts, *, common: dict, generations: int, popsize: int, horizon: float, executor=None,
-           callback=None, phase: str = "refine", sigma: float = REFINE_SIGMA) -> Refinement:
+           callback=None, phase: str = "refine", sigma: float = REFINE_SIGMA,
+           first_generation: int = 0) -> Refinement:
     """CMA-ES from the best of ``starts``, every generation on fresh noise.
 
     Parameters
@@ -123,12 +127,15 @@ def refine(space, starts, *, common: dict, generations: int, popsize: int, horiz
         History label.
     sigma : float
         Initial step size.
+    first_generation : int
+        Noise index of the first batch (:func:`generation_seed`): a refinement that continues
+        another one draws the noise that one would have drawn next.
 
     Returns
     -------
     Refinement
     """
-    objective = _FreshNoise(space, common, horizon, executor)
+    objective = _FreshNoise(space, common, horizon, executor, first_generation)
     res = CMAES(generations=generations, popsize=popsize, init_sigma=sigma).minimize(
         objective, space.n, x0=np.vstack(starts), seed=int(common["seed"]) + 13, callback=callback, phase=phase)
     mean = res.mean if res.mean is not None else res.x

@@ -10,13 +10,24 @@ The search, for a budget of ``T`` seconds (see :class:`SearchPlan`):
    path): differential evolution on the linear model, then on the nonlinear
    model from the linear search's final population, then a compass polish
    on the nonlinear model; its result is chosen on held-out noise;
-2. **refinement: the FLC** (``FlcSpace``: gains, membership functions,
-   optionally rule consequents; :mod:`twsbr.tuning.refine`): CMA-ES on the
-   nonlinear model in the firmware's fixed-point arithmetic, on fresh sensor
-   noise every generation, from the best of the FLC that acts like the best
-   PD near upright (:meth:`FlcSpace.from_pd`), the same with the identified
-   dead zone compensated by a steep surface near zero
-   (:meth:`FlcSpace.from_pd_deadzone`), and the start controller;
+2. **refinement** (:mod:`twsbr.tuning.refine`: CMA-ES on the nonlinear
+   model, on fresh sensor noise every generation), in two parts
+   (:func:`~twsbr.tuning.plan.split_refinement`):
+
+   a. **the PD** (``PdSpace``) from the global search's PD, for
+      ``pd_refine_share`` of the generations (half by default), then the
+      lowest reported cost among its start and its candidates on held-out
+      noise: the **best PD**, which :meth:`fit_pd`'s longer refinement of the
+      same PD reproduces for those generations;
+   b. **the FLC** (``FlcSpace``: gains, membership functions, optionally
+      rule consequents) in the firmware's fixed-point arithmetic, for the
+      rest, from the best of the FLC that acts like the best PD near
+      upright (:meth:`FlcSpace.from_pd`), the same with the identified dead
+      zone compensated by a steep surface near zero
+      (:meth:`FlcSpace.from_pd_deadzone`), and the start controller. In
+      the FLC's 19 dimensions CMA-ES moves the PD's gains several times
+      slower than in the PD's 5, so the gains are refined where that is
+      cheap and the fuzzy surface from there (docs/tuning.md);
 3. **verification** (:mod:`twsbr.tuning.verify`): the finalists -- the
    refinement's candidates, the dead-zone seeds and the best PD as an exact
    Sugeno FLC (:func:`twsbr.tuning.pdequiv.pd_equivalent`) -- are ranked in
@@ -29,7 +40,7 @@ The search, for a budget of ``T`` seconds (see :class:`SearchPlan`):
    the result. The best PD's reported cost is scored the same way.
 
 :meth:`FlcTuner.fit_pd` (the PD baseline at equal budget) is the same search
-with the refinement in the PD space.
+with the whole refinement in the PD space.
 
 The linear phase runs the floating-point controller on exact tables; the
 refinement runs the firmware's fixed-point arithmetic
@@ -72,13 +83,13 @@ from twsbr.tuning.final import compile_program
 from twsbr.tuning.fixedbank import candidate_program
 from twsbr.tuning.modelfile import TuningModel, load_model
 from twsbr.tuning.pdequiv import pd_equivalent
-from twsbr.tuning.plan import COMPILE_SECONDS, COST_MODEL, SearchPlan, _generations, parse_budget
+from twsbr.tuning.plan import COMPILE_SECONDS, COST_MODEL, SearchPlan, _generations, parse_budget, split_refinement
 from twsbr.tuning.optimizers import Generation, StopSearch, compass_polish, make_optimizer, unique_rows
 from twsbr.tuning.problem import MODELS, TuningProblem
 from twsbr.tuning.refine import refine
 from twsbr.tuning.scenarios import Scenario, parse_scenarios
 from twsbr.tuning.space import TUNE_GROUPS, FlcSpace, PdSpace
-from twsbr.tuning.verify import ProgramSpace, Verifier
+from twsbr.tuning.verify import ProgramSpace, Verifier, settle_problem
 
 __all__ = ["COMPILE_SECONDS", "COST_MODEL", "SearchPlan", "StageResult", "TuneResult", "FlcTuner", "parse_budget",
            "resolve_start"]
@@ -187,7 +198,9 @@ class TuneResult:
     lut_report : dict
         The table compiler's report.
     pd : StageResult
-        The best PD (same optimizer, cost, ensemble, scenarios).
+        The best PD (same optimizer, cost, ensemble, scenarios): the global
+        search's, refined for the PD part of the refinement, chosen on held-out
+        noise; the FLC part started from it.
     flc : StageResult
     finalists : tuple of dict
         The finalists compiled, in the order tried (the PD equivalent last): their
@@ -325,6 +338,12 @@ class FlcTuner:
         each repeated for the ``verify_noise`` held-out realisations. A late
         excursion is a rare event per run: 32 x 3 runs see what 8 x 3 missed
         (docs/tuning.md).
+    search_settle : int
+        Runs of the same nominal target run (``verify_horizon`` seconds) in the
+        global search's nonlinear phase and polish, on the search's noise:
+        their mean settle term, times ``w_band``, is added to every
+        candidate's cost, so that the search sees the late exits from the
+        band that its horizon cannot (0: none; docs/tuning.md, "Larger budgets").
     verify_noise : int
         Held-out sensor-noise realisations the reported cost (of the tuned FLC
         and of the best PD alike) is averaged over (see :mod:`twsbr.tuning.verify`;
@@ -333,8 +352,11 @@ class FlcTuner:
         FLC finalists scored on the held-out noise before the table compile.
     heldout_pd : int
         PD candidates chosen from on the held-out noise: the global search's
-        (its polished point and the best of its last population) and, in
-        :meth:`fit_pd`, the refinement's (its start and its candidates).
+        (its polished point and the best of its last population), then the
+        PD refinement's (its start and its candidates).
+    pd_refine_share : float
+        Share of the refinement's generations that :meth:`fit` spends in the
+        PD space before the FLC space (0: all in the FLC space; at most 0.9).
     compiler : callable, optional
         ``compiler(description) -> (FixedPointProgram, report dict)``: how the
         final table is built. Default :func:`twsbr.tuning.final.compile_program`
@@ -346,8 +368,9 @@ class FlcTuner:
     def __init__(self, *, start="sugeno7x7", tune=("gains", "mfs"), against=MODELS, robust=None, scenarios=None,
                  budget="60s", plan: SearchPlan | None = None, seed: int = 1, workers: int | None = None,
                  executor=None, optimizer: str = "de", cost: CostSpec | None = None, horizon: float = 5.0,
-                 verify_horizon: float = 30.0, settle_runs: int = 32, verify_noise: int = 6,
-                 heldout_finalists: int = 3, heldout_pd: int = 4, compiler=None, progress=None):
+                 verify_horizon: float = 30.0, settle_runs: int = 32, search_settle: int = 0, verify_noise: int = 6,
+                 heldout_finalists: int = 3, heldout_pd: int = 4, pd_refine_share: float = 0.5, compiler=None,
+                 progress=None):
         self.start = start
         self.tune = tune
         self.against = against
@@ -364,9 +387,11 @@ class FlcTuner:
         self.compiler = compiler
         self.verify_horizon = verify_horizon
         self.settle_runs = settle_runs
+        self.search_settle = search_settle
         self.verify_noise = verify_noise
         self.heldout_finalists = heldout_finalists
         self.heldout_pd = heldout_pd
+        self.pd_refine_share = pd_refine_share
         self.progress = progress
 
     # -- option handling --------------------------------------------------------
@@ -389,11 +414,14 @@ class FlcTuner:
             raise ParameterError(f"search horizon must be in [0.5, 60] s, got {self.horizon}")
         if not (math.isfinite(self.verify_horizon) and 1.0 <= self.verify_horizon <= 120):
             raise ParameterError(f"verification horizon must be in [1, 120] s, got {self.verify_horizon}")
-        for name, lo, hi in (("settle_runs", 0, 64), ("verify_noise", 1, 64), ("heldout_finalists", 1, 64),
+        for name, lo, hi in (("settle_runs", 0, 64), ("search_settle", 0, 64), ("verify_noise", 1, 64), ("heldout_finalists", 1, 64),
                              ("heldout_pd", 1, 64)):
             v = getattr(self, name)
             if not (isinstance(v, (int, np.integer)) and not isinstance(v, bool) and lo <= v <= hi):
                 raise ParameterError(f"{name} must be an integer in [{lo}, {hi}], got {v!r}")
+        share = self.pd_refine_share
+        if isinstance(share, bool) or not isinstance(share, (int, float, np.number)) or not 0 <= share <= 0.9:
+            raise ParameterError(f"pd_refine_share must be a number in [0, 0.9], got {share!r}")
         cost = self.cost or CostSpec()
         cost = CostSpec.from_dict({**cost.to_dict(), "quantile": robust.quantile})
         return tune, against, robust, scen, cost
@@ -414,16 +442,9 @@ class FlcTuner:
         try:
             # The global search of fit(), then the same refinement in the PD space.
             verifier = self._verifier(st.common, executor)
-            stage, _ = self._global_pd(st, verifier, executor, lambda p: (lambda X: evaluate(p, X, executor=executor)),
-                                       lambda *a: None)
-            ref = refine(st.pd_space, [np.asarray(stage.x)], common=st.common, generations=st.plan.refine,
-                         popsize=st.plan.popsize, horizon=self.horizon, executor=executor, phase="pd/refine")
-            # The refinement's start (the global search's PD) stays a candidate, as the PD's exact FLC
-            # does among the FLC's finalists in fit().
-            stage = replace(stage, evaluations=stage.evaluations + ref.evaluations,
-                            history=stage.history + ref.history)
-            stage, held = self._pick_pd(stage, ref.candidates(int(self.heldout_pd) - 1), st.pd_space, verifier,
-                                        st.common, executor)
+            stage, held = self._global_pd(st, verifier, executor,
+                                          lambda p: (lambda X: evaluate(p, X, executor=executor)), lambda *a: None)
+            stage, held = self._refined_pd(st, stage, held, verifier, executor, st.plan.refine)
             fixed = self._pd_fixed_cost(stage.parameters, st.start, verifier)
         finally:
             if own_pool is not None:
@@ -445,7 +466,8 @@ class FlcTuner:
         lin_horizon = round(0.6 * self.horizon, 6)
         kw = dict(runs=len(ens) * len(scen), steps_linear=int(round(lin_horizon * rate)),
                   steps_nonlinear=int(round(self.horizon * rate)), n_pd=pd_space.n, n_flc=flc_space.n,
-                  against=against)
+                  against=against, settle_runs=int(self.search_settle),
+                  steps_settle=int(round(self.verify_horizon * rate)))
         if self.plan is not None:
             plan, budget_s = self.plan, self.plan.estimate(**kw)
         else:
@@ -469,25 +491,55 @@ class FlcTuner:
                                      st.lin_horizon, st.model.linear(st.rate), objective, make_cb, st.seed)
         return self._pick_pd(stage, runners, st.pd_space, verifier, st.common, executor)
 
-    def _pick_pd(self, stage, runners, space, verifier, common, executor):
+    def _refined_pd(self, st: "_Setup", stage, held: dict, verifier, executor, generations: int, callback=None):
+        """The refinement in the PD space from the global search's PD ``stage`` (held-out scores
+        ``held``), then the lowest reported cost on held-out noise among its start and its
+        candidates: ``(stage, scores)``. The refinement's start stays a candidate, as the PD's exact
+        FLC does among the FLC's finalists."""
+        ref = refine(st.pd_space, [np.asarray(stage.x)], common=st.common, generations=generations,
+                     popsize=st.plan.popsize, horizon=self.horizon, executor=executor, callback=callback,
+                     phase="pd/refine")
+        stage = replace(stage, evaluations=stage.evaluations + ref.evaluations, history=stage.history + ref.history)
+        return self._pick_pd(stage, ref.candidates(int(self.heldout_pd) - 1), st.pd_space, verifier, st.common,
+                             executor, known=held)
+
+    def _pick_pd(self, stage, runners, space, verifier, common, executor, known: dict | None = None):
         """The PD stage's result: the lowest reported cost on held-out noise among the polished point
         and the best runners-up of the last population (the search's own noise flatters the point it
         chose; of near-equal PDs on it, one can be robust and another fragile). Returns the stage with
-        that point (``cost``: its search-noise cost) and its held-out scores."""
+        that point (``cost``: its search-noise cost) and its held-out scores. ``known``: the stage
+        point's held-out scores, when already taken (every candidate sees the same noise)."""
         cands = unique_rows([np.asarray(stage.x, dtype=float)] + [np.asarray(r, dtype=float) for r in runners])
         cands = np.vstack(cands[: int(self.heldout_pd)])
-        sc = verifier.score(space, cands)
-        i = int(np.argmin(sc.cost))  # a tie keeps the polished point
+        if known is None:
+            sc = verifier.score(space, cands)
+            scores = [sc.at(k) for k in range(len(cands))]
+        else:
+            sc = verifier.score(space, cands[1:]) if len(cands) > 1 else None
+            scores = [dict(known)] + [sc.at(k) for k in range(len(cands) - 1)]
+        i = int(np.argmin([v["cost"] for v in scores]))  # a tie keeps the stage's point
         x = cands[i]
         cost = stage.cost if i == 0 and math.isfinite(stage.cost) else float(
             evaluate(TuningProblem(space, model="nonlinear", horizon=self.horizon, **common), x[None],
                      executor=executor)[0])
-        return replace(stage, x=tuple(float(v) for v in x), cost=cost, parameters=space.parameters(x)), sc.at(i)
+        return replace(stage, x=tuple(float(v) for v in x), cost=cost, parameters=space.parameters(x)), scores[i]
 
     def _pd_fixed_cost(self, pd_params, start, verifier) -> float:
         """The reported cost of the PD's exact FLC equivalent, compiled, in fixed point."""
         program, _ = (self.compiler or compile_program)(pd_equivalent(pd_params, start))
         return float(verifier.score(ProgramSpace([program]), np.zeros((1, 1))).cost[0])
+
+    def _with_settle(self, objective, problem):
+        """``objective(problem)`` plus ``w_band`` x the mean settle term of ``search_settle`` settling-target
+        runs on the problem's noise (:func:`~twsbr.tuning.verify.settle_problem`)."""
+        f = objective(problem)
+        if int(self.search_settle) <= 0:
+            return f
+        common = {k: getattr(problem, k) for k in ("plants", "scenarios", "cost", "sensors", "seed", "rate")}
+        g = objective(settle_problem(problem.space, common, horizon=float(self.verify_horizon),
+                                     runs=int(self.search_settle), seed=problem.seed))
+        w = problem.cost.w_band
+        return lambda X: f(X) + w * g(X)
 
     def _verifier(self, common, executor) -> Verifier:
         return Verifier(common=common, horizon=self.horizon, verify_horizon=self.verify_horizon,
@@ -534,15 +586,21 @@ class FlcTuner:
         try:
             verifier = self._verifier(common, executor)
             pd_stage, pd_held = self._global_pd(st, verifier, executor, objective, make_cb)
+            # The refinement, first in the PD space (the best PD), then in the FLC space from it.
+            g_pd, g_flc = split_refinement(plan.refine, float(self.pd_refine_share))
+            if g_pd > 0:
+                pd_stage, pd_held = self._refined_pd(st, pd_stage, pd_held, verifier, executor, g_pd,
+                                                     callback=make_cb("pd", "refine"))
             pd_params = pd_space.parameters(np.asarray(pd_stage.x))
             x_pd = flc_space.from_pd(pd_params)
             # The same PD with the identified dead zone compensated by a steep surface near zero.
             seeds = [flc_space.from_pd_deadzone(pd_params, model.params.dead, inner=w) for w in (0.05, 0.1)]
             starts = unique_rows([x_pd, *seeds, flc_space.x0()])
-            # The refinement: gains and membership functions, CMA-ES on fresh noise (twsbr.tuning.refine).
-            ref = refine(flc_space.with_arithmetic("fixed"), starts, common=common, generations=plan.refine,
+            # The FLC's refinement: gains and membership functions, on the noise that follows the PD part's.
+            ref = refine(flc_space.with_arithmetic("fixed"), starts, common=common, generations=g_flc,
                          popsize=plan.popsize, horizon=self.horizon, executor=executor,
-                         callback=make_cb("flc", "refine"), phase="flc/refine")
+                         callback=make_cb("flc", "refine"), phase="flc/refine",
+                         first_generation=g_pd + 2 if g_pd > 0 else 0)
             # The finalists: the refinement's candidates (its final mean, the best point it saw, the best
             # of its last generation), the dead-zone seeds, and the best PD itself as an
             # exact Sugeno FLC (twsbr.tuning.pdequiv: the FLC's space contains the PD), all in the
@@ -650,7 +708,8 @@ class FlcTuner:
                 # Continue from the previous phase's population, with the start points kept in it
                 # (a linear-model optimum need not be good on the nonlinear model).
                 init = np.vstack([init[:1], x0, init[1:]])[:pop]
-            res = opt.minimize(objective(problem), space.n, x0=x0 if init is None else None, init=init,
+            fobj = objective(problem) if phase == "linear" else self._with_settle(objective, problem)
+            res = opt.minimize(fobj, space.n, x0=x0 if init is None else None, init=init,
                                seed=seed + (0 if phase == "linear" else 7), callback=make_cb(name, phase),
                                phase=f"{name}/{phase}")
             history += res.history
@@ -662,7 +721,7 @@ class FlcTuner:
                 # Costs on the linear model do not carry over.
                 best_cost = math.inf
         problem = TuningProblem(nl_space, model="nonlinear", horizon=self.horizon, **common)
-        pol = compass_polish(objective(problem), best_x, None if not math.isfinite(best_cost) else best_cost,
+        pol = compass_polish(self._with_settle(objective, problem), best_x, None if not math.isfinite(best_cost) else best_cost,
                              iterations=getattr(plan, f"{name}_polish"), step=0.04,
                              callback=make_cb(name, "polish"), phase=f"{name}/polish")
         history += pol.history

@@ -45,7 +45,8 @@ from twsbr.tuning.final import firmware_controller
 from twsbr.tuning.problem import TuningProblem
 from twsbr.tuning.scenarios import Scenario
 
-__all__ = ["SETTLE_TARGET", "Score", "Verifier", "settle_spec", "constraint_spec", "heldout_seed", "ProgramSpace"]
+__all__ = ["SETTLE_TARGET", "Score", "Verifier", "settle_spec", "settle_problem", "constraint_spec", "heldout_seed",
+           "ProgramSpace"]
 
 #: The settling target's run: the nominal plant released at 0.1 rad.
 SETTLE_TARGET = Scenario("tilt", 0.1)
@@ -63,6 +64,31 @@ def constraint_spec(cost: CostSpec) -> CostSpec:
 def settle_spec(cost: CostSpec) -> CostSpec:
     """The settle term alone, of weight 1 (with the hard constraints' penalties)."""
     return CostSpec.from_dict({**cost.to_dict(), **_NO_TERMS, "w_settle": 1.0})
+
+
+def settle_problem(space, common: dict, *, horizon: float, runs: int, seed: int) -> TuningProblem:
+    """The settling target's runs: the nominal plant from :data:`SETTLE_TARGET`, ``runs`` noise realisations.
+
+    Its cost is the mean settle term (:func:`settle_spec`) over ``horizon`` seconds, the term the
+    reported cost weighs by ``w_band``.
+
+    Parameters
+    ----------
+    space : SearchSpace
+    common : dict
+        ``plants`` (the first is the nominal plant), ``scenarios``, ``cost``, ``sensors``, ``seed``,
+        ``rate`` of the search's problems.
+    horizon : float
+        Run length [s].
+    runs : int
+        Noise realisations (the runs' ``noise_seed`` labels 0 .. runs - 1).
+    seed : int
+        Base noise seed.
+    """
+    scen = tuple(Scenario(SETTLE_TARGET.kind, SETTLE_TARGET.value, noise_seed=k) for k in range(int(runs)))
+    return TuningProblem(space, model="nonlinear", horizon=horizon,
+                         **{**common, "seed": seed, "cost": settle_spec(common["cost"]),
+                            "plants": tuple(common["plants"])[:1], "scenarios": scen})
 
 
 def heldout_seed(seed: int) -> int:
@@ -127,10 +153,6 @@ class Verifier:
         problem = TuningProblem(space, model="nonlinear", horizon=horizon, **{**self.common, "seed": seed, **over})
         return evaluate(problem, np.atleast_2d(X), executor=self.executor)
 
-    def _settle_runs(self, copies: int) -> tuple:
-        return tuple(Scenario(SETTLE_TARGET.kind, SETTLE_TARGET.value, noise_seed=k)
-                     for k in range(self.settle_runs * copies))
-
     def constraint(self, space, X) -> np.ndarray:
         """The hard constraints' penalties over the verification horizon (the search's noise), shape (P,)."""
         return self._evaluate(space, X, horizon=self.verify_horizon, seed=self.common["seed"],
@@ -147,8 +169,9 @@ class Verifier:
         if constraint is None:
             constraint = self.constraint(space, X)
         if self.settle_runs > 0:
-            settle = self._evaluate(space, X, horizon=self.verify_horizon, seed=seed, cost=settle_spec(cost),
-                                    plants=self.common["plants"][:1], scenarios=self._settle_runs(copies))
+            problem = settle_problem(space, self.common, horizon=self.verify_horizon,
+                                     runs=self.settle_runs * copies, seed=seed)
+            settle = evaluate(problem, X, executor=self.executor)
         else:
             settle = np.zeros(len(X))
         constraint = np.asarray(constraint, dtype=float)

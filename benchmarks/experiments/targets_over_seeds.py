@@ -4,7 +4,8 @@ For each bundled dataset and seed: identify the robot from its log as
 ``tests/test_tuning_targets.py`` does, tune the FLC (``FlcTuner.fit``) and the PD
 baseline at equal budget (``FlcTuner.fit_pd``), and print the reported costs
 (FLC, compiled table in fixed point; PD in float / as its exact table in fixed
-point; the global search's PD) and whether the FLC is no higher than the PD.
+point; ``fit``'s own best PD, the one its FLC refinement starts from) and whether
+the FLC is no higher than the PD.
 The pairs run in two worker processes.
 
     python benchmarks/experiments/targets_over_seeds.py [--datasets prbs,validation] [--seeds 1,2,3,4] [--budget 60s]
@@ -25,7 +26,7 @@ def _pair(job):
     flc = tuner.fit(model)
     pd = tuner.fit_pd(model)
     return {"name": name, "seed": seed, "flc": flc.cost, "pd": pd.cost, "pd_fixed": pd.fixed_cost,
-            "global": flc.pd.cost, "global_fixed": flc.pd.fixed_cost, "truncated": flc.truncated}
+            "own_pd": flc.pd.cost, "own_pd_fixed": flc.pd.fixed_cost, "truncated": flc.truncated}
 
 
 def main():
@@ -38,13 +39,13 @@ def main():
     args = ap.parse_args()
     jobs = [(n, int(s), args.budget) for s in args.seeds.split(",") for n in args.datasets.split(",")]
     held = 0
-    print(f"{'dataset':<11} {'seed':>4} {'FLC':>7} {'PD float':>8} {'PD fixed':>8} {'global PD':>9}  FLC <= PD float")
+    print(f"{'dataset':<11} {'seed':>4} {'FLC':>7} {'PD float':>8} {'PD fixed':>8} {'fit PD':>9}  FLC <= PD float")
     with cf.ProcessPoolExecutor(max_workers=2, mp_context=multiprocessing.get_context("forkserver")) as pool:
         for o in pool.map(_pair, jobs):
             ok = o["flc"] <= o["pd"]
             held += ok
             print(f"{o['name']:<11} {o['seed']:>4} {o['flc']:>7.4f} {o['pd']:>8.4f} {o['pd_fixed']:>8.4f} "
-                  f"{o['global']:>9.4f}  {'yes' if ok else 'no'}{' (truncated)' if o['truncated'] else ''}",
+                  f"{o['own_pd']:>9.4f}  {'yes' if ok else 'no'}{' (truncated)' if o['truncated'] else ''}",
                   flush=True)
     print(f"FLC no higher than the float PD baseline on {held} of {len(jobs)} dataset/seed pairs")
 
