@@ -100,8 +100,7 @@ class SearchPlan:
 
     @classmethod
     def from_budget(cls, seconds: float, *, runs: int, steps_linear: int, steps_nonlinear: int,
-                    n_pd: int, n_flc: int, against=MODELS, popsize: int | None = None, settle_runs: int = 0,
-                    steps_settle: int = 0) -> "SearchPlan":
+                    n_pd: int, n_flc: int, against=MODELS, popsize: int | None = None) -> "SearchPlan":
         """The plan that fits ``seconds`` under :data:`COST_MODEL` (deterministic).
 
         Parameters
@@ -118,13 +117,9 @@ class SearchPlan:
             Models searched (``linear``, ``nonlinear``).
         popsize : int, optional
             Default: 16, or 24 above 12 dimensions.
-        settle_runs, steps_settle : int
-            Settling-target runs per candidate in the global search's nonlinear generations and
-            polish (``FlcTuner(search_settle=...)``), and their ticks.
         """
         pop = int(popsize or (24 if n_flc > 12 else 16))
         gen_time = _generation_time(runs, steps_linear, steps_nonlinear)
-        search_time = _generation_time(runs, steps_linear, steps_nonlinear, steps_settle, settle_runs)
         out = {"popsize": pop, "finalists": 6}
         budget = max(seconds - _verification_time(gen_time, out["finalists"]), 0.0)
         share = budget * _STAGE_SHARE["pd"]
@@ -135,8 +130,8 @@ class SearchPlan:
             nl_share = 0.0
         # Each global phase also evaluates an initial population (+1 generation).
         lin = int(share * lin_share / gen_time("linear", pop)) - 1 if lin_share else 0
-        nl = int(share * nl_share / search_time("nonlinear", pop)) - 1 if nl_share else 0
-        pol = int(share * _PHASE_SHARE["polish"] / search_time("nonlinear", 2 * n_pd))
+        nl = int(share * nl_share / gen_time("nonlinear", pop)) - 1 if nl_share else 0
+        pol = int(share * _PHASE_SHARE["polish"] / gen_time("nonlinear", 2 * n_pd))
         out["pd_linear"] = max(lin, 2) if lin_share else 0
         out["pd_nonlinear"] = max(nl, 1) if nl_share else 0
         out["pd_polish"] = max(pol, 1)
@@ -145,16 +140,15 @@ class SearchPlan:
         return cls(**out)
 
     def estimate(self, *, runs: int, steps_linear: int, steps_nonlinear: int, n_pd: int, n_flc: int,
-                 against=MODELS, settle_runs: int = 0, steps_settle: int = 0) -> float:
-        """Estimated seconds of the plan under :data:`COST_MODEL` (arguments as :meth:`from_budget`'s)."""
+                 against=MODELS) -> float:
+        """Estimated seconds of the plan under :data:`COST_MODEL`."""
         gen_time = _generation_time(runs, steps_linear, steps_nonlinear)
-        search_time = _generation_time(runs, steps_linear, steps_nonlinear, steps_settle, settle_runs)
         total = _verification_time(gen_time, self.finalists)
         if "linear" in against:
             total += (self.pd_linear + 1) * gen_time("linear", self.popsize)
         if "nonlinear" in against:
-            total += (self.pd_nonlinear + 1) * search_time("nonlinear", self.popsize)
-        total += self.pd_polish * search_time("nonlinear", 2 * n_pd)
+            total += (self.pd_nonlinear + 1) * gen_time("nonlinear", self.popsize)
+        total += self.pd_polish * gen_time("nonlinear", 2 * n_pd)
         return total + (self.refine + 2) * gen_time("nonlinear", self.popsize)
 
 
@@ -184,18 +178,12 @@ def split_refinement(refine: int, share: float) -> tuple[int, int]:
     return g_pd, refine - g_pd - 1
 
 
-def _generation_time(runs: int, steps_linear: int, steps_nonlinear: int, steps_settle: int = 0,
-                     settle_runs: int = 0):
-    """``gen_time(model, P)``: modelled seconds of one generation of ``P`` candidates (:data:`COST_MODEL`);
-    a nonlinear generation with ``settle_runs`` settling-target runs per candidate also runs that
-    batch of ``steps_settle`` ticks."""
+def _generation_time(runs: int, steps_linear: int, steps_nonlinear: int):
+    """``gen_time(model, P)``: modelled seconds of one generation of ``P`` candidates (:data:`COST_MODEL`)."""
     def gen_time(model: str, P: int) -> float:
         a, b, c = COST_MODEL[model]
         steps = steps_linear if model == "linear" else steps_nonlinear
-        t = steps * (a + b * P * runs) + P * c
-        if model == "nonlinear" and settle_runs > 0:
-            t += steps_settle * (a + b * P * settle_runs)
-        return t
+        return steps * (a + b * P * runs) + P * c
     return gen_time
 
 

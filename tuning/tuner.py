@@ -89,7 +89,7 @@ from twsbr.tuning.problem import MODELS, TuningProblem
 from twsbr.tuning.refine import refine
 from twsbr.tuning.scenarios import Scenario, parse_scenarios
 from twsbr.tuning.space import TUNE_GROUPS, FlcSpace, PdSpace
-from twsbr.tuning.verify import ProgramSpace, Verifier, settle_problem
+from twsbr.tuning.verify import ProgramSpace, Verifier
 
 __all__ = ["COMPILE_SECONDS", "COST_MODEL", "SearchPlan", "StageResult", "TuneResult", "FlcTuner", "parse_budget",
            "resolve_start"]
@@ -338,12 +338,6 @@ class FlcTuner:
         each repeated for the ``verify_noise`` held-out realisations. A late
         excursion is a rare event per run: 32 x 3 runs see what 8 x 3 missed
         (docs/tuning.md).
-    search_settle : int
-        Runs of the same nominal target run (``verify_horizon`` seconds) in the
-        global search's nonlinear phase and polish, on the search's noise:
-        their mean settle term, times ``w_band``, is added to every
-        candidate's cost, so that the search sees the late exits from the
-        band that its horizon cannot (0: none; docs/tuning.md, "Larger budgets").
     verify_noise : int
         Held-out sensor-noise realisations the reported cost (of the tuned FLC
         and of the best PD alike) is averaged over (see :mod:`twsbr.tuning.verify`;
@@ -368,7 +362,7 @@ class FlcTuner:
     def __init__(self, *, start="sugeno7x7", tune=("gains", "mfs"), against=MODELS, robust=None, scenarios=None,
                  budget="60s", plan: SearchPlan | None = None, seed: int = 1, workers: int | None = None,
                  executor=None, optimizer: str = "de", cost: CostSpec | None = None, horizon: float = 5.0,
-                 verify_horizon: float = 30.0, settle_runs: int = 32, search_settle: int = 0, verify_noise: int = 6,
+                 verify_horizon: float = 30.0, settle_runs: int = 32, verify_noise: int = 6,
                  heldout_finalists: int = 3, heldout_pd: int = 4, pd_refine_share: float = 0.5, compiler=None,
                  progress=None):
         self.start = start
@@ -387,7 +381,6 @@ class FlcTuner:
         self.compiler = compiler
         self.verify_horizon = verify_horizon
         self.settle_runs = settle_runs
-        self.search_settle = search_settle
         self.verify_noise = verify_noise
         self.heldout_finalists = heldout_finalists
         self.heldout_pd = heldout_pd
@@ -414,7 +407,7 @@ class FlcTuner:
             raise ParameterError(f"search horizon must be in [0.5, 60] s, got {self.horizon}")
         if not (math.isfinite(self.verify_horizon) and 1.0 <= self.verify_horizon <= 120):
             raise ParameterError(f"verification horizon must be in [1, 120] s, got {self.verify_horizon}")
-        for name, lo, hi in (("settle_runs", 0, 64), ("search_settle", 0, 64), ("verify_noise", 1, 64), ("heldout_finalists", 1, 64),
+        for name, lo, hi in (("settle_runs", 0, 64), ("verify_noise", 1, 64), ("heldout_finalists", 1, 64),
                              ("heldout_pd", 1, 64)):
             v = getattr(self, name)
             if not (isinstance(v, (int, np.integer)) and not isinstance(v, bool) and lo <= v <= hi):
@@ -466,8 +459,7 @@ class FlcTuner:
         lin_horizon = round(0.6 * self.horizon, 6)
         kw = dict(runs=len(ens) * len(scen), steps_linear=int(round(lin_horizon * rate)),
                   steps_nonlinear=int(round(self.horizon * rate)), n_pd=pd_space.n, n_flc=flc_space.n,
-                  against=against, settle_runs=int(self.search_settle),
-                  steps_settle=int(round(self.verify_horizon * rate)))
+                  against=against)
         if self.plan is not None:
             plan, budget_s = self.plan, self.plan.estimate(**kw)
         else:
@@ -528,18 +520,6 @@ class FlcTuner:
         """The reported cost of the PD's exact FLC equivalent, compiled, in fixed point."""
         program, _ = (self.compiler or compile_program)(pd_equivalent(pd_params, start))
         return float(verifier.score(ProgramSpace([program]), np.zeros((1, 1))).cost[0])
-
-    def _with_settle(self, objective, problem):
-        """``objective(problem)`` plus ``w_band`` x the mean settle term of ``search_settle`` settling-target
-        runs on the problem's noise (:func:`~twsbr.tuning.verify.settle_problem`)."""
-        f = objective(problem)
-        if int(self.search_settle) <= 0:
-            return f
-        common = {k: getattr(problem, k) for k in ("plants", "scenarios", "cost", "sensors", "seed", "rate")}
-        g = objective(settle_problem(problem.space, common, horizon=float(self.verify_horizon),
-                                     runs=int(self.search_settle), seed=problem.seed))
-        w = problem.cost.w_band
-        return lambda X: f(X) + w * g(X)
 
     def _verifier(self, common, executor) -> Verifier:
         return Verifier(common=common, horizon=self.horizon, verify_horizon=self.verify_horizon,
@@ -708,8 +688,7 @@ class FlcTuner:
                 # Continue from the previous phase's population, with the start points kept in it
                 # (a linear-model optimum need not be good on the nonlinear model).
                 init = np.vstack([init[:1], x0, init[1:]])[:pop]
-            fobj = objective(problem) if phase == "linear" else self._with_settle(objective, problem)
-            res = opt.minimize(fobj, space.n, x0=x0 if init is None else None, init=init,
+            res = opt.minimize(objective(problem), space.n, x0=x0 if init is None else None, init=init,
                                seed=seed + (0 if phase == "linear" else 7), callback=make_cb(name, phase),
                                phase=f"{name}/{phase}")
             history += res.history
@@ -721,7 +700,7 @@ class FlcTuner:
                 # Costs on the linear model do not carry over.
                 best_cost = math.inf
         problem = TuningProblem(nl_space, model="nonlinear", horizon=self.horizon, **common)
-        pol = compass_polish(self._with_settle(objective, problem), best_x, None if not math.isfinite(best_cost) else best_cost,
+        pol = compass_polish(objective(problem), best_x, None if not math.isfinite(best_cost) else best_cost,
                              iterations=getattr(plan, f"{name}_polish"), step=0.04,
                              callback=make_cb(name, "polish"), phase=f"{name}/polish")
         history += pol.history

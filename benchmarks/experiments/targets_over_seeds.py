@@ -9,10 +9,12 @@ the FLC is no higher than the PD.
 The pairs run in two worker processes.
 
     python benchmarks/experiments/targets_over_seeds.py [--datasets prbs,validation] [--seeds 1,2,3,4] [--budget 60s]
+        [--tuner-options '{"heldout_pd": 12}']
 """
 
 import argparse
 import concurrent.futures as cf
+import json
 import multiprocessing
 
 
@@ -20,9 +22,9 @@ def _pair(job):
     from identified import identified_model
     from twsbr.tuning import FlcTuner
 
-    name, seed, budget = job
+    name, seed, budget, options = job
     model = identified_model(name)
-    tuner = FlcTuner(budget=budget, seed=seed)
+    tuner = FlcTuner(budget=budget, seed=seed, **options)
     flc = tuner.fit(model)
     pd = tuner.fit_pd(model)
     return {"name": name, "seed": seed, "flc": flc.cost, "pd": pd.cost, "pd_fixed": pd.fixed_cost,
@@ -36,8 +38,10 @@ def main():
     ap.add_argument("--datasets", default=",".join(bundled.names()))
     ap.add_argument("--seeds", default="1,2,3,4")
     ap.add_argument("--budget", default="60s")
+    ap.add_argument("--tuner-options", default="{}", help="FlcTuner keyword arguments, as a JSON object")
     args = ap.parse_args()
-    jobs = [(n, int(s), args.budget) for s in args.seeds.split(",") for n in args.datasets.split(",")]
+    options = json.loads(args.tuner_options)
+    jobs = [(n, int(s), args.budget, options) for s in args.seeds.split(",") for n in args.datasets.split(",")]
     held = 0
     print(f"{'dataset':<11} {'seed':>4} {'FLC':>7} {'PD float':>8} {'PD fixed':>8} {'fit PD':>9}  FLC <= PD float")
     with cf.ProcessPoolExecutor(max_workers=2, mp_context=multiprocessing.get_context("forkserver")) as pool:
