@@ -92,6 +92,10 @@ def test_budget_becomes_a_fixed_plan():
     assert a == SearchPlan.from_budget(60.0, **kw)
     assert SearchPlan.from_budget(120.0, **kw).refine > a.refine
     assert a.estimate(**kw) <= 60.0 * 1.05
+    # The global search's share is capped (GLOBAL_SECONDS); a larger budget's rest is the refinement's.
+    mid, big = SearchPlan.from_budget(300.0, **kw), SearchPlan.from_budget(600.0, **kw)
+    assert (mid.pd_linear, mid.pd_nonlinear, mid.pd_polish) == (big.pd_linear, big.pd_nonlinear, big.pd_polish)
+    assert big.refine > mid.refine and big.estimate(**kw) <= 600.0 * 1.05
     assert parse_budget("2m") == 120.0 and parse_budget("45s") == 45.0 and parse_budget(30) == 30.0
     for bad in ("-1s", "soon", "0"):
         with pytest.raises(ParameterError):
@@ -104,7 +108,7 @@ def test_budget_becomes_a_fixed_plan():
 
 def test_bad_options(model):
     for kw in ({"tune": "gains,shapes"}, {"against": "quantum"}, {"robust": "mass"}, {"start": "nope"},
-               {"horizon": 0.1}, {"pd_refine_share": 1.0}, {"pd_refine_share": "half"}):
+               {"horizon": 0.1}, {"pd_refine_share": 1.0}, {"pd_refine_share": "half"}, {"heldout_global": 0}):
         with pytest.raises(ParameterError):
             FlcTuner(**{**OPTS, **kw}).fit(model)
 

@@ -19,16 +19,16 @@ from twsbr.errors import ParameterError
 from twsbr.tuning.problem import MODELS
 from twsbr.tuning.quantity import quantity
 
-__all__ = ["COMPILE_SECONDS", "COST_MODEL", "SearchPlan", "parse_budget", "split_refinement"]
+__all__ = ["COMPILE_SECONDS", "COST_MODEL", "GLOBAL_SECONDS", "SearchPlan", "parse_budget", "split_refinement"]
 
 #: Cost model of one generation, ``steps * (a + b * runs) + candidates * c`` seconds, per
 #: model: (a [s/tick], b [s/(run tick)], c [s/candidate]), where ``runs`` counts every
-#: candidate's runs. A nonlinear generation of 24 candidates x 48 runs is modelled at 1.5 s,
-#: about 1.7x its measured time on the reference 2-core machine, quiet (linear: about 2x);
+#: candidate's runs. A nonlinear generation of 24 candidates x 48 runs is modelled at 1.2 s,
+#: about 1.4x its measured time on the reference 2-core machine, quiet (linear: about 1.4x);
 #: ``benchmarks/bench_tune.py`` measures the constants and prints them next to these.
 COST_MODEL = {
-    "linear": (2.0e-4, 0.15e-6, 1e-3),
-    "nonlinear": (8.0e-4, 0.55e-6, 3e-3),
+    "linear": (1.2e-4, 0.11e-6, 1e-3),
+    "nonlinear": (4.5e-4, 0.60e-6, 3e-3),
 }
 
 #: Estimated seconds of the final table compile (``twsbr lut``'s compiler; exact Sugeno tables).
@@ -38,6 +38,13 @@ COMPILE_SECONDS = 4.0
 #: global search's phases (linear, nonlinear, polish).
 _STAGE_SHARE = {"pd": 0.45, "refine": 0.55}
 _PHASE_SHARE = {"linear": 0.4, "nonlinear": 0.45, "polish": 0.15}
+
+#: Most modelled seconds of the global search (its share of a 60 s budget); a larger budget's
+#: remainder goes to the refinement. The global search scores every candidate on one noise
+#: realisation over 5 s horizons, and more of it went on to fit them: at 120 s its PDs left the
+#: settling band late in the 30 s runs (docs/tuning.md, "Larger budgets"). The refinement draws
+#: fresh noise every generation and hands its start to a held-out pick with the 30 s runs.
+GLOBAL_SECONDS = 15.0
 
 
 def parse_budget(text) -> float:
@@ -122,7 +129,7 @@ class SearchPlan:
         gen_time = _generation_time(runs, steps_linear, steps_nonlinear)
         out = {"popsize": pop, "finalists": 6}
         budget = max(seconds - _verification_time(gen_time, out["finalists"]), 0.0)
-        share = budget * _STAGE_SHARE["pd"]
+        share = min(budget * _STAGE_SHARE["pd"], GLOBAL_SECONDS)
         lin_share = _PHASE_SHARE["linear"] if "linear" in against else 0.0
         nl_share = _PHASE_SHARE["nonlinear"] + (0.0 if "linear" in against else _PHASE_SHARE["linear"])
         if "nonlinear" not in against:
@@ -136,7 +143,7 @@ class SearchPlan:
         out["pd_nonlinear"] = max(nl, 1) if nl_share else 0
         out["pd_polish"] = max(pol, 1)
         # The refinement (always on the nonlinear model): its start points (one batch) and generations.
-        out["refine"] = max(int(budget * _STAGE_SHARE["refine"] / gen_time("nonlinear", pop)) - 2, 2)
+        out["refine"] = max(int((budget - share) / gen_time("nonlinear", pop)) - 2, 2)
         return cls(**out)
 
     def estimate(self, *, runs: int, steps_linear: int, steps_nonlinear: int, n_pd: int, n_flc: int,
@@ -187,15 +194,18 @@ def _generation_time(runs: int, steps_linear: int, steps_nonlinear: int):
     return gen_time
 
 
-#: PD candidates of a held-out pick (``FlcTuner(heldout_pd=4)``).
-_PICK = 4
+#: PD candidates of the held-out picks (``FlcTuner``'s defaults): after the global search
+#: (``heldout_global``: its polished point and its last population) and after the PD refinement
+#: (``heldout_pd`` less its start, whose scores are known).
+_PICK_GLOBAL = 24
+_PICK_REFINED = 3
 
 
 def _verification_time(gen_time, finalists: int) -> float:
     """The verification's up-front charge: the finalists on 5 s and 30 s runs, the table compiles,
     and the held-out picks of the best PD: after the global search, and after the PD refinement
     (its start's scores are known, so one point fewer)."""
-    picks = 7 * gen_time("nonlinear", _PICK) + 7 * gen_time("nonlinear", _PICK - 1)
+    picks = 7 * gen_time("nonlinear", _PICK_GLOBAL) + 7 * gen_time("nonlinear", _PICK_REFINED)
     return 7 * gen_time("nonlinear", finalists) + picks + 2 * COMPILE_SECONDS
 
 

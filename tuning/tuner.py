@@ -344,10 +344,17 @@ class FlcTuner:
         with 3 its standard error was the size of the FLC-PD differences, docs/tuning.md).
     heldout_finalists : int
         FLC finalists scored on the held-out noise before the table compile.
+    heldout_global : int
+        The global search's PD candidates chosen from on the held-out noise:
+        its polished point and the best of its last population (default: all
+        of it). Its 5 s horizon does not see a late exit from the settling
+        band, and the population's best few are often alike in that: with 4
+        candidates the pick kept a PD that left the band late in the 30 s
+        runs (prbs, seed 4: 0.85), with 24 it found one that does not (0.21;
+        docs/tuning.md, "Larger budgets").
     heldout_pd : int
-        PD candidates chosen from on the held-out noise: the global search's
-        (its polished point and the best of its last population), then the
-        PD refinement's (its start and its candidates).
+        The PD refinement's candidates chosen from on the held-out noise (its
+        start and its candidates).
     pd_refine_share : float
         Share of the refinement's generations that :meth:`fit` spends in the
         PD space before the FLC space (0: all in the FLC space; at most 0.9).
@@ -363,8 +370,8 @@ class FlcTuner:
                  budget="60s", plan: SearchPlan | None = None, seed: int = 1, workers: int | None = None,
                  executor=None, optimizer: str = "de", cost: CostSpec | None = None, horizon: float = 5.0,
                  verify_horizon: float = 30.0, settle_runs: int = 32, verify_noise: int = 6,
-                 heldout_finalists: int = 3, heldout_pd: int = 4, pd_refine_share: float = 0.5, compiler=None,
-                 progress=None):
+                 heldout_finalists: int = 3, heldout_pd: int = 4, heldout_global: int = 24,
+                 pd_refine_share: float = 0.5, compiler=None, progress=None):
         self.start = start
         self.tune = tune
         self.against = against
@@ -384,6 +391,7 @@ class FlcTuner:
         self.verify_noise = verify_noise
         self.heldout_finalists = heldout_finalists
         self.heldout_pd = heldout_pd
+        self.heldout_global = heldout_global
         self.pd_refine_share = pd_refine_share
         self.progress = progress
 
@@ -408,7 +416,7 @@ class FlcTuner:
         if not (math.isfinite(self.verify_horizon) and 1.0 <= self.verify_horizon <= 120):
             raise ParameterError(f"verification horizon must be in [1, 120] s, got {self.verify_horizon}")
         for name, lo, hi in (("settle_runs", 0, 64), ("verify_noise", 1, 64), ("heldout_finalists", 1, 64),
-                             ("heldout_pd", 1, 64)):
+                             ("heldout_pd", 1, 64), ("heldout_global", 1, 64)):
             v = getattr(self, name)
             if not (isinstance(v, (int, np.integer)) and not isinstance(v, bool) and lo <= v <= hi):
                 raise ParameterError(f"{name} must be an integer in [{lo}, {hi}], got {v!r}")
@@ -481,7 +489,8 @@ class FlcTuner:
         """The global search (the PD stage) and its result chosen on held-out noise: ``(stage, scores)``."""
         stage, runners = self._stage("pd", st.pd_space, [st.pd_space.x0()], None, st.plan, st.against, st.common,
                                      st.lin_horizon, st.model.linear(st.rate), objective, make_cb, st.seed)
-        return self._pick_pd(stage, runners, st.pd_space, verifier, st.common, executor)
+        return self._pick_pd(stage, runners, st.pd_space, verifier, st.common, executor,
+                             count=int(self.heldout_global))
 
     def _refined_pd(self, st: "_Setup", stage, held: dict, verifier, executor, generations: int, callback=None):
         """The refinement in the PD space from the global search's PD ``stage`` (held-out scores
@@ -495,14 +504,15 @@ class FlcTuner:
         return self._pick_pd(stage, ref.candidates(int(self.heldout_pd) - 1), st.pd_space, verifier, st.common,
                              executor, known=held)
 
-    def _pick_pd(self, stage, runners, space, verifier, common, executor, known: dict | None = None):
+    def _pick_pd(self, stage, runners, space, verifier, common, executor, known: dict | None = None,
+                 count: int | None = None):
         """The PD stage's result: the lowest reported cost on held-out noise among the polished point
         and the best runners-up of the last population (the search's own noise flatters the point it
         chose; of near-equal PDs on it, one can be robust and another fragile). Returns the stage with
         that point (``cost``: its search-noise cost) and its held-out scores. ``known``: the stage
         point's held-out scores, when already taken (every candidate sees the same noise)."""
         cands = unique_rows([np.asarray(stage.x, dtype=float)] + [np.asarray(r, dtype=float) for r in runners])
-        cands = np.vstack(cands[: int(self.heldout_pd)])
+        cands = np.vstack(cands[: int(self.heldout_pd if count is None else count)])
         if known is None:
             sc = verifier.score(space, cands)
             scores = [sc.at(k) for k in range(len(cands))]
@@ -544,7 +554,8 @@ class FlcTuner:
         deadline = t0 + 1.5 * budget_s + 15.0
         executor, own_pool = self._executor()
         state = {"truncated": False, "done": 0}
-        total_gens = _generations(plan, against)
+        g_pd, g_flc = split_refinement(plan.refine, float(self.pd_refine_share))
+        total_gens = _generations(plan, against) + (1 if g_pd > 0 else 0)  # the FLC part's start batch
 
         def make_cb(stage, phase):
             def cb(gen: Generation):
@@ -567,7 +578,6 @@ class FlcTuner:
             verifier = self._verifier(common, executor)
             pd_stage, pd_held = self._global_pd(st, verifier, executor, objective, make_cb)
             # The refinement, first in the PD space (the best PD), then in the FLC space from it.
-            g_pd, g_flc = split_refinement(plan.refine, float(self.pd_refine_share))
             if g_pd > 0:
                 pd_stage, pd_held = self._refined_pd(st, pd_stage, pd_held, verifier, executor, g_pd,
                                                      callback=make_cb("pd", "refine"))
@@ -707,7 +717,7 @@ class FlcTuner:
         evals += pol.evaluations
         result = StageResult(name, tuple(float(v) for v in pol.x), float(pol.cost), space.parameters(pol.x), evals,
                              tuple(history))
-        return result, runners[:8]
+        return result, runners
 
 
 def _plain(obj):
