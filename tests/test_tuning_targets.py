@@ -11,7 +11,7 @@ point) -- on the identified model *and* on the dataset's ground-truth robot:
 - it recovers from the largest initial tilt at which the best PD still recovers;
 - its cost is no higher than the best PD found with the same budget.
 
-The datasets run in two worker processes (about 2.6 minutes on 2 quiet cores).
+The datasets run in two worker processes (about 3.6 minutes on 2 quiet cores).
 """
 
 from __future__ import annotations
@@ -131,11 +131,12 @@ def test_recovers_where_the_best_pd_recovers(outcomes, name, robot):
 
 # OPEN (tuning issue): the PD baseline is the same search with the whole refinement in the PD
 # space; fit() refines that PD for the first half of it and the FLC for the rest
-# (twsbr.tuning.refine). At seed 1 the tuned FLC is below the baseline on all four datasets (prbs
-# 0.2034 against 0.2137 / 0.2140 fixed, multisine 0.2066 against 0.2174 / 0.2173, added_mass 0.1905
-# against 0.1928 / 0.1965, validation 0.2016 against 0.2069 / 0.2080), but over seeds 1-4 on 12 of 16
-# dataset/seed pairs (misses by 0.2-2.5 %; docs/tuning.md). So the test runs and reports the costs,
-# and it is not counted as met. See the tuning issue's closing note.
+# (twsbr.tuning.refine). Last run, seed 1: prbs 0.1990 against 0.2031 / 0.2045 fixed, multisine
+# 0.2044 against 0.2082 / 0.2101, added_mass 0.1868 against 0.1847 / 0.1855, validation 0.2056
+# against 0.2054 / 0.2056 (the best PD's exact FLC). Over seeds 1-4 the FLC is no higher than the
+# float PD on 9 of 16 dataset/seed pairs and than the fixed-point PD on 14 of 16, misses by
+# 0.05-1.8 % (docs/tuning.md). So the test runs and reports the costs, and it is not counted as
+# met. See the tuning issue's closing note.
 @pytest.mark.xfail(strict=False, reason="open: the tuned FLC's cost is not always below the full-budget PD's")
 @pytest.mark.parametrize("name", _datasets())
 def test_cost_no_higher_than_best_pd_with_the_same_budget(outcomes, name):
