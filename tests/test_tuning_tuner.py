@@ -92,6 +92,9 @@ def test_budget_becomes_a_fixed_plan():
     assert a == SearchPlan.from_budget(60.0, **kw)
     assert SearchPlan.from_budget(120.0, **kw).refine > a.refine
     assert a.estimate(**kw) <= 60.0 * 1.05
+    # Larger held-out picks are charged: fewer generations for the same budget.
+    wide = SearchPlan.from_budget(60.0, **kw, picks=(64, 15))
+    assert wide.refine < a.refine and wide.estimate(**kw, picks=(64, 15)) <= 60.0 * 1.05
     # The global search's share is capped (GLOBAL_SECONDS); a larger budget's rest is the refinement's.
     mid, big = SearchPlan.from_budget(300.0, **kw), SearchPlan.from_budget(600.0, **kw)
     assert (mid.pd_linear, mid.pd_nonlinear, mid.pd_polish) == (big.pd_linear, big.pd_nonlinear, big.pd_polish)

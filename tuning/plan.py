@@ -107,7 +107,8 @@ class SearchPlan:
 
     @classmethod
     def from_budget(cls, seconds: float, *, runs: int, steps_linear: int, steps_nonlinear: int,
-                    n_pd: int, n_flc: int, against=MODELS, popsize: int | None = None) -> "SearchPlan":
+                    n_pd: int, n_flc: int, against=MODELS, popsize: int | None = None,
+                    picks: tuple = (24, 3)) -> "SearchPlan":
         """The plan that fits ``seconds`` under :data:`COST_MODEL` (deterministic).
 
         Parameters
@@ -124,11 +125,15 @@ class SearchPlan:
             Models searched (``linear``, ``nonlinear``).
         popsize : int, optional
             Default: 16, or 24 above 12 dimensions.
+        picks : (int, int)
+            PD candidates scored in the held-out picks: after the global search
+            (``FlcTuner(heldout_global=...)``) and after the PD refinement (``heldout_pd``
+            less its start, whose scores are known).
         """
         pop = int(popsize or (24 if n_flc > 12 else 16))
         gen_time = _generation_time(runs, steps_linear, steps_nonlinear)
         out = {"popsize": pop, "finalists": 6}
-        budget = max(seconds - _verification_time(gen_time, out["finalists"]), 0.0)
+        budget = max(seconds - _verification_time(gen_time, out["finalists"], picks), 0.0)
         share = min(budget * _STAGE_SHARE["pd"], GLOBAL_SECONDS)
         lin_share = _PHASE_SHARE["linear"] if "linear" in against else 0.0
         nl_share = _PHASE_SHARE["nonlinear"] + (0.0 if "linear" in against else _PHASE_SHARE["linear"])
@@ -147,10 +152,10 @@ class SearchPlan:
         return cls(**out)
 
     def estimate(self, *, runs: int, steps_linear: int, steps_nonlinear: int, n_pd: int, n_flc: int,
-                 against=MODELS) -> float:
-        """Estimated seconds of the plan under :data:`COST_MODEL`."""
+                 against=MODELS, picks: tuple = (24, 3)) -> float:
+        """Estimated seconds of the plan under :data:`COST_MODEL` (arguments as :meth:`from_budget`'s)."""
         gen_time = _generation_time(runs, steps_linear, steps_nonlinear)
-        total = _verification_time(gen_time, self.finalists)
+        total = _verification_time(gen_time, self.finalists, picks)
         if "linear" in against:
             total += (self.pd_linear + 1) * gen_time("linear", self.popsize)
         if "nonlinear" in against:
@@ -194,19 +199,11 @@ def _generation_time(runs: int, steps_linear: int, steps_nonlinear: int):
     return gen_time
 
 
-#: PD candidates of the held-out picks (``FlcTuner``'s defaults): after the global search
-#: (``heldout_global``: its polished point and its last population) and after the PD refinement
-#: (``heldout_pd`` less its start, whose scores are known).
-_PICK_GLOBAL = 24
-_PICK_REFINED = 3
-
-
-def _verification_time(gen_time, finalists: int) -> float:
+def _verification_time(gen_time, finalists: int, picks) -> float:
     """The verification's up-front charge: the finalists on 5 s and 30 s runs, the table compiles,
-    and the held-out picks of the best PD: after the global search, and after the PD refinement
-    (its start's scores are known, so one point fewer)."""
-    picks = 7 * gen_time("nonlinear", _PICK_GLOBAL) + 7 * gen_time("nonlinear", _PICK_REFINED)
-    return 7 * gen_time("nonlinear", finalists) + picks + 2 * COMPILE_SECONDS
+    and the held-out picks of the best PD of ``picks = (global, refined)`` candidates."""
+    pick_time = sum(7 * gen_time("nonlinear", int(k)) for k in picks)
+    return 7 * gen_time("nonlinear", finalists) + pick_time + 2 * COMPILE_SECONDS
 
 
 def _generations(plan: SearchPlan, against) -> int:

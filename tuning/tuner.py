@@ -467,7 +467,7 @@ class FlcTuner:
         lin_horizon = round(0.6 * self.horizon, 6)
         kw = dict(runs=len(ens) * len(scen), steps_linear=int(round(lin_horizon * rate)),
                   steps_nonlinear=int(round(self.horizon * rate)), n_pd=pd_space.n, n_flc=flc_space.n,
-                  against=against)
+                  against=against, picks=(int(self.heldout_global), int(self.heldout_pd) - 1))
         if self.plan is not None:
             plan, budget_s = self.plan, self.plan.estimate(**kw)
         else:
