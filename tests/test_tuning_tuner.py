@@ -59,7 +59,7 @@ def test_result_contents_and_round_trip(small_result):
 
 def test_fit_refines_the_pd_as_fit_pd_does_then_the_flc(model):
     plan = SearchPlan(popsize=6, pd_linear=2, pd_nonlinear=1, pd_polish=1, refine=4, finalists=2)
-    tuner = FlcTuner(seed=3, **{**OPTS, "plan": plan})
+    tuner = FlcTuner(seed=3, **{**OPTS, "plan": plan, "pd_refine_share": 0.5})
     r = tuner.fit(model)
     pd = tuner.fit_pd(model)
     g_pd, g_flc = split_refinement(plan.refine, tuner.pd_refine_share)
@@ -78,6 +78,7 @@ def test_fit_refines_the_pd_as_fit_pd_does_then_the_flc(model):
 
 def test_the_refinement_split():
     assert split_refinement(14, 0.5) == (7, 6)
+    assert split_refinement(14, FlcTuner().pd_refine_share) == (1, 12)  # the 60 s plan's default split
     assert split_refinement(14, 0.0) == (0, 14)
     assert split_refinement(14, 0.9) == (12, 1)   # the FLC keeps a generation
     assert split_refinement(2, 0.5) == (0, 2)     # too small to split
@@ -111,7 +112,8 @@ def test_budget_becomes_a_fixed_plan():
 
 def test_bad_options(model):
     for kw in ({"tune": "gains,shapes"}, {"against": "quantum"}, {"robust": "mass"}, {"start": "nope"},
-               {"horizon": 0.1}, {"pd_refine_share": 1.0}, {"pd_refine_share": "half"}, {"heldout_global": 0}):
+               {"horizon": 0.1}, {"pd_refine_share": 1.0}, {"pd_refine_share": "half"}, {"heldout_global": 0},
+               {"flc_refine_sigma": 0.0}, {"flc_refine_sigma": "small"}):
         with pytest.raises(ParameterError):
             FlcTuner(**{**OPTS, **kw}).fit(model)
 

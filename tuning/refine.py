@@ -42,10 +42,17 @@ from twsbr.tuning.executor import evaluate
 from twsbr.tuning.optimizers import CMAES, unique_rows
 from twsbr.tuning.problem import TuningProblem
 
-__all__ = ["REFINE_SIGMA", "Refinement", "generation_seed", "refine"]
+__all__ = ["FLC_REFINE_SIGMA", "REFINE_SIGMA", "Refinement", "generation_seed", "refine"]
 
 #: Initial CMA-ES step size of the refinement (unit-box units: a local search).
 REFINE_SIGMA = 0.02
+
+#: The FLC refinement's initial step: about the PD refinement's step length in the FLC's 19
+#: dimensions (0.02 sqrt(5 / 19) = 0.0103). With 0.02 the PD's gains sat at cliffs (added_mass:
+#: +0.02 on ``Gp`` cost +25 %), every generation's median candidate cost 5-40 % more than the start,
+#: and the result was the PD's exact FLC on 4 of 16 dataset/seed pairs (1 of 16 with 0.01);
+#: docs/tuning.md, "The refinement's split and step".
+FLC_REFINE_SIGMA = 0.01
 
 
 def generation_seed(seed: int, generation: int) -> int:

@@ -15,13 +15,14 @@ The search, for a budget of ``T`` seconds (see :class:`SearchPlan`):
    (:func:`~twsbr.tuning.plan.split_refinement`):
 
    a. **the PD** (``PdSpace``) from the global search's PD, for
-      ``pd_refine_share`` of the generations (half by default), then the
+      ``pd_refine_share`` of the generations (a tenth by default), then the
       lowest reported cost among its start and its candidates on held-out
       noise: the **best PD**, which :meth:`fit_pd`'s longer refinement of the
       same PD reproduces for those generations;
    b. **the FLC** (``FlcSpace``: gains, membership functions, optionally
       rule consequents) in the firmware's fixed-point arithmetic, for the
-      rest, from the best of the FLC that acts like the best PD near
+      rest, with a smaller initial step (``flc_refine_sigma``), from the
+      best of the FLC that acts like the best PD near
       upright (:meth:`FlcSpace.from_pd`), the same with the identified dead
       zone compensated by a steep surface near zero
       (:meth:`FlcSpace.from_pd_deadzone`), and the start controller. In
@@ -86,7 +87,7 @@ from twsbr.tuning.pdequiv import pd_equivalent
 from twsbr.tuning.plan import COMPILE_SECONDS, COST_MODEL, SearchPlan, _generations, parse_budget, split_refinement
 from twsbr.tuning.optimizers import Generation, StopSearch, compass_polish, make_optimizer, unique_rows
 from twsbr.tuning.problem import MODELS, TuningProblem
-from twsbr.tuning.refine import refine
+from twsbr.tuning.refine import FLC_REFINE_SIGMA, refine
 from twsbr.tuning.scenarios import Scenario, parse_scenarios
 from twsbr.tuning.space import TUNE_GROUPS, FlcSpace, PdSpace
 from twsbr.tuning.verify import ProgramSpace, Verifier
@@ -358,6 +359,13 @@ class FlcTuner:
     pd_refine_share : float
         Share of the refinement's generations that :meth:`fit` spends in the
         PD space before the FLC space (0: all in the FLC space; at most 0.9).
+        Measured over seeds 1-4 with the FLC step 0.02 (docs/tuning.md, "The
+        refinement's split and step"): 0.5 held the cost target on 9 of 16
+        dataset/seed pairs, 0.25 on 12, 0.1 on 13, 0 on 11; 0.1 with the
+        step 0.01 on 14.
+    flc_refine_sigma : float
+        Initial CMA-ES step of the FLC refinement (unit-box units; the PD's
+        is :data:`~twsbr.tuning.refine.REFINE_SIGMA`), in (0, 0.25].
     compiler : callable, optional
         ``compiler(description) -> (FixedPointProgram, report dict)``: how the
         final table is built. Default :func:`twsbr.tuning.final.compile_program`
@@ -371,7 +379,8 @@ class FlcTuner:
                  executor=None, optimizer: str = "de", cost: CostSpec | None = None, horizon: float = 5.0,
                  verify_horizon: float = 30.0, settle_runs: int = 32, verify_noise: int = 6,
                  heldout_finalists: int = 3, heldout_pd: int = 4, heldout_global: int = 24,
-                 pd_refine_share: float = 0.5, compiler=None, progress=None):
+                 pd_refine_share: float = 0.1, flc_refine_sigma: float = FLC_REFINE_SIGMA, compiler=None,
+                 progress=None):
         self.start = start
         self.tune = tune
         self.against = against
@@ -393,6 +402,7 @@ class FlcTuner:
         self.heldout_pd = heldout_pd
         self.heldout_global = heldout_global
         self.pd_refine_share = pd_refine_share
+        self.flc_refine_sigma = flc_refine_sigma
         self.progress = progress
 
     # -- option handling --------------------------------------------------------
@@ -423,6 +433,9 @@ class FlcTuner:
         share = self.pd_refine_share
         if isinstance(share, bool) or not isinstance(share, (int, float, np.number)) or not 0 <= share <= 0.9:
             raise ParameterError(f"pd_refine_share must be a number in [0, 0.9], got {share!r}")
+        step = self.flc_refine_sigma
+        if isinstance(step, bool) or not isinstance(step, (int, float, np.number)) or not 0 < step <= 0.25:
+            raise ParameterError(f"flc_refine_sigma must be a number in (0, 0.25], got {step!r}")
         cost = self.cost or CostSpec()
         cost = CostSpec.from_dict({**cost.to_dict(), "quantile": robust.quantile})
         return tune, against, robust, scen, cost
@@ -589,6 +602,7 @@ class FlcTuner:
             # The FLC's refinement: gains and membership functions, on the noise that follows the PD part's.
             ref = refine(flc_space.with_arithmetic("fixed"), starts, common=common, generations=g_flc,
                          popsize=plan.popsize, horizon=self.horizon, executor=executor,
+                         sigma=float(self.flc_refine_sigma),
                          callback=make_cb("flc", "refine"), phase="flc/refine",
                          first_generation=g_pd + 2 if g_pd > 0 else 0)
             # The finalists: the refinement's candidates (its final mean, the best point it saw, the best
