@@ -130,13 +130,14 @@ def test_recovers_where_the_best_pd_recovers(outcomes, name, robot):
 
 
 # OPEN (tuning issue): the PD baseline is the same search with the whole refinement in the PD
-# space; fit() refines that PD for the first half of it and the FLC for the rest
-# (twsbr.tuning.refine). Last run, seed 1: prbs 0.1990 against 0.2031 / 0.2045 fixed, multisine
-# 0.2044 against 0.2082 / 0.2101, added_mass 0.1868 against 0.1847 / 0.1855, validation 0.2056
-# against 0.2054 / 0.2056 (the best PD's exact FLC). Over seeds 1-4 the FLC is no higher than the
-# float PD on 9 of 16 dataset/seed pairs and than the fixed-point PD on 14 of 16, misses by
-# 0.05-1.8 % (docs/tuning.md). So the test runs and reports the costs, and it is not counted as
-# met. See the tuning issue's closing note.
+# space; fit() refines that PD for its first generation and the FLC for the rest
+# (twsbr.tuning.refine). Last run, seed 1: prbs 0.2015 against 0.2031 / 0.2045 fixed, multisine
+# 0.2050 against 0.2082 / 0.2101, added_mass 0.1854 against 0.1847 / 0.1855, validation 0.1983
+# against 0.2054 / 0.2056. Over seeds 1-8 the FLC is no higher than the float PD on 22 of 32
+# dataset/seed pairs and than the fixed-point PD on 27 of 32 (seeds 1-4, on which the refinement's
+# split and step were chosen: 14 and 16 of 16; seeds 5-8: 8 and 11), misses by 0.3-3.2 %
+# (docs/tuning.md). So the test runs and reports the costs, and it is not counted as met. See the
+# tuning issue's closing note.
 @pytest.mark.xfail(strict=False, reason="open: the tuned FLC's cost is not always below the full-budget PD's")
 @pytest.mark.parametrize("name", _datasets())
 def test_cost_no_higher_than_best_pd_with_the_same_budget(outcomes, name):
