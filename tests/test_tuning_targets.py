@@ -11,7 +11,7 @@ point) -- on the identified model *and* on the dataset's ground-truth robot:
 - it recovers from the largest initial tilt at which the best PD still recovers;
 - its cost is no higher than the best PD found with the same budget.
 
-The datasets run in two worker processes (about 3.6 minutes on 2 quiet cores).
+The datasets run in two worker processes (about 4.5 minutes on 2 quiet cores).
 """
 
 from __future__ import annotations
