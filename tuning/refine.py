@@ -49,7 +49,7 @@ REFINE_SIGMA = 0.02
 
 #: The FLC refinement's initial step: about the PD refinement's step length in the FLC's 19
 #: dimensions (0.02 sqrt(5 / 19) = 0.0103). With 0.02 the PD's gains sat at cliffs (added_mass:
-#: +0.02 on ``Gp`` cost +25 %), every generation's median candidate cost 5-40 % more than the start,
+#: +0.02 on ``Gp`` cost +25 %), a generation's median candidate cost up to 30 % more than the start,
 #: and the result was the PD's exact FLC on 4 of 16 dataset/seed pairs of seeds 1-4 (1 of 16 with
 #: 0.01; on seeds 5-8, 4 of 16 either way); docs/tuning.md, "The refinement's split and step".
 FLC_REFINE_SIGMA = 0.01
