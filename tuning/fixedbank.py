@@ -219,8 +219,8 @@ class FixedFLCBank(Controller):
         z = np.zeros((self.P, m), dtype=np.int64)
         self.integ, self.sat, self.vf, self.pos = z.copy(), z.copy(), z.copy(), z.copy()
 
-    def step_int(self, th: np.ndarray, om: np.ndarray, sp: np.ndarray) -> np.ndarray:
-        """One tick on int16 inputs of shape (P, m); returns the PWM command (P, m) int64."""
+    def fuzzy_term(self, th: np.ndarray, om: np.ndarray) -> np.ndarray:
+        """The table term on int16 tilt and rate, shape (P, m), in ``1 / 2**U_FRAC`` counts."""
         # Input scaling and saturation.
         qe = np.clip(_rs(th * self.kp_m, self.kp_sh), self.ax_e.lo, self.ax_e.hi)
         qd = np.clip(_rs(om * self.kd_m, self.kd_sh), self.ax_d.lo, self.ax_d.hi)
@@ -234,13 +234,10 @@ class FixedFLCBank(Controller):
         half = FRAC_ONE >> 1
         r0 = a + (((b - a) * fd + half) >> FRAC_BITS)
         r1 = c + (((dd - c) * fd + half) >> FRAC_BITS)
-        uf = (r0 + (((r1 - r0) * fe + half) >> FRAC_BITS)) << self.vshift
-        # Integral with anti-windup.
-        nxt = np.clip(self.integ + th, -self.i_max, self.i_max)
-        skip = self.conditional & (((self.sat > 0) & (th > 0)) | ((self.sat < 0) & (th < 0)))
-        self.integ = np.where(self.has_i & ~skip, nxt, self.integ)
-        ui = np.where(self.has_i, np.clip(_rs(self.integ * self.ki_m, self.ki_sh), -self.ui_max, self.ui_max), 0)
-        # Wheel-speed path.
+        return (r0 + (((r1 - r0) * fe + half) >> FRAC_BITS)) << self.vshift
+
+    def speed_term(self, sp: np.ndarray) -> np.ndarray:
+        """One tick of the wheel-speed path on int16 speed, shape (P, m), in ``1 / 2**U_FRAC`` counts."""
         diff = (sp << VF_FRAC) - self.vf
         vf = self.vf + ((self.alpha_v * diff + (1 << (ALPHA_BITS - 1))) >> ALPHA_BITS)
         pos = np.clip(self.pos + sp, -self.p_max, self.p_max)
@@ -248,7 +245,17 @@ class FixedFLCBank(Controller):
         self.pos = np.where(self.has_v, pos, self.pos)
         uv = np.clip(_rs(self.vf * self.kv_m, self.kv_sh) + _rs(self.pos * self.kx_m, self.kx_sh),
                      -self.uv_max, self.uv_max)
-        uv = np.where(self.has_v, uv, 0)
+        return np.where(self.has_v, uv, 0)
+
+    def step_int(self, th: np.ndarray, om: np.ndarray, sp: np.ndarray) -> np.ndarray:
+        """One tick on int16 inputs of shape (P, m); returns the PWM command (P, m) int64."""
+        uf = self.fuzzy_term(th, om)
+        # Integral with anti-windup.
+        nxt = np.clip(self.integ + th, -self.i_max, self.i_max)
+        skip = self.conditional & (((self.sat > 0) & (th > 0)) | ((self.sat < 0) & (th < 0)))
+        self.integ = np.where(self.has_i & ~skip, nxt, self.integ)
+        ui = np.where(self.has_i, np.clip(_rs(self.integ * self.ki_m, self.ki_sh), -self.ui_max, self.ui_max), 0)
+        uv = self.speed_term(sp)
         s = uf + ui + uv
         ur = (s + (1 << (U_FRAC - 1))) >> U_FRAC
         self.sat = np.where(ur > 255, 1, np.where(ur < -255, -1, 0))

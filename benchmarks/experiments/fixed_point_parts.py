@@ -16,11 +16,10 @@ import argparse
 import numpy as np
 
 from identified import identified_model
-from twsbr.fuzzy.fixed_point import ALPHA_BITS, OMEGA_LSB_RAD_S, THETA_LSB_RAD, U_FRAC, VF_FRAC
-from twsbr.fuzzy.lut_table import FRAC_BITS, FRAC_ONE
+from twsbr.fuzzy.fixed_point import OMEGA_LSB_RAD_S, THETA_LSB_RAD, U_FRAC
 from twsbr.tuning import FlcTuner
 from twsbr.tuning.final import compile_program
-from twsbr.tuning.fixedbank import FixedFLCBank, _rs, measurements_to_int
+from twsbr.tuning.fixedbank import FixedFLCBank, measurements_to_int
 from twsbr.tuning.pdequiv import pd_equivalent
 from twsbr.tuning.verify import ProgramSpace
 
@@ -55,27 +54,13 @@ class Hybrid(FixedFLCBank):
         th, om, sp = (q.reshape(P, m) for q in measurements_to_int(meas))
         term, speed, out = self.mode
         if term == "fixed":
-            qe = np.clip(_rs(th * self.kp_m, self.kp_sh), self.ax_e.lo, self.ax_e.hi)
-            qd = np.clip(_rs(om * self.kd_m, self.kd_sh), self.ax_d.lo, self.ax_d.hi)
-            ie, fe = self.ax_e.fraction(qe)
-            jd, fd = self.ax_d.fraction(qd)
-            k = ie * self.nd + jd + self.t_rows
-            t = self.table.ravel()
-            a, b, c, d = t[k], t[k + 1], t[k + self.nd], t[k + self.nd + 1]
-            half = FRAC_ONE >> 1
-            r0 = a + (((b - a) * fd + half) >> FRAC_BITS)
-            r1 = c + (((d - c) * fd + half) >> FRAC_BITS)
-            uf = ((r0 + (((r1 - r0) * fe + half) >> FRAC_BITS)) << self.vshift).astype(float)
+            uf = self.fuzzy_term(th, om).astype(float)
         elif term == "float_q":
             uf = (pd["Kp"] * th * THETA_LSB_RAD + pd["Kd"] * om * OMEGA_LSB_RAD_S) * (1 << U_FRAC)
         else:
             uf = (pd["Kp"] * meas.theta.reshape(P, m) + pd["Kd"] * meas.omega.reshape(P, m)) * (1 << U_FRAC)
         if speed == "fixed":
-            diff = (sp << VF_FRAC) - self.vf
-            self.vf = self.vf + ((self.alpha_v * diff + (1 << (ALPHA_BITS - 1))) >> ALPHA_BITS)
-            self.pos = np.clip(self.pos + sp, -self.p_max, self.p_max)
-            uv = np.clip(_rs(self.vf * self.kv_m, self.kv_sh) + _rs(self.pos * self.kx_m, self.kx_sh),
-                         -self.uv_max, self.uv_max).astype(float)
+            uv = self.speed_term(sp).astype(float)
         else:
             v = meas.speed.reshape(P, m)
             self.fvf += meas.dt / (pd["tau"] + meas.dt) * (v - self.fvf)
