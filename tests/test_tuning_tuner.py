@@ -88,14 +88,15 @@ def test_the_refinement_split():
 
 
 def test_budget_becomes_a_fixed_plan():
-    kw = dict(runs=16, steps_linear=600, steps_nonlinear=1000, n_pd=5, n_flc=19)
+    kw = dict(runs=16, steps_linear=600, steps_nonlinear=1000, n_pd=5, n_flc=19, picks=(24, 3))
     a = SearchPlan.from_budget(60.0, **kw)
     assert a == SearchPlan.from_budget(60.0, **kw)
     assert SearchPlan.from_budget(120.0, **kw).refine > a.refine
     assert a.estimate(**kw) <= 60.0 * 1.05
     # Larger held-out picks are charged: fewer generations for the same budget.
-    wide = SearchPlan.from_budget(60.0, **kw, picks=(64, 15))
-    assert wide.refine < a.refine and wide.estimate(**kw, picks=(64, 15)) <= 60.0 * 1.05
+    wide_kw = {**kw, "picks": (64, 15)}
+    wide = SearchPlan.from_budget(60.0, **wide_kw)
+    assert wide.refine < a.refine and wide.estimate(**wide_kw) <= 60.0 * 1.05
     # The global search's share is capped (GLOBAL_SECONDS); a larger budget's rest is the refinement's.
     mid, big = SearchPlan.from_budget(300.0, **kw), SearchPlan.from_budget(600.0, **kw)
     assert (mid.pd_linear, mid.pd_nonlinear, mid.pd_polish) == (big.pd_linear, big.pd_nonlinear, big.pd_polish)

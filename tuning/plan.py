@@ -107,8 +107,8 @@ class SearchPlan:
 
     @classmethod
     def from_budget(cls, seconds: float, *, runs: int, steps_linear: int, steps_nonlinear: int,
-                    n_pd: int, n_flc: int, against=MODELS, popsize: int | None = None,
-                    picks: tuple = (24, 3)) -> "SearchPlan":
+                    n_pd: int, n_flc: int, picks: tuple, against=MODELS,
+                    popsize: int | None = None) -> "SearchPlan":
         """The plan that fits ``seconds`` under :data:`COST_MODEL` (deterministic).
 
         Parameters
@@ -121,14 +121,14 @@ class SearchPlan:
             Ticks per run of each model.
         n_pd, n_flc : int
             Dimensions of the two spaces.
-        against : sequence of str
-            Models searched (``linear``, ``nonlinear``).
-        popsize : int, optional
-            Default: 16, or 24 above 12 dimensions.
         picks : (int, int)
             PD candidates scored in the held-out picks: after the global search
             (``FlcTuner(heldout_global=...)``) and after the PD refinement (``heldout_pd``
             less its start, whose scores are known).
+        against : sequence of str
+            Models searched (``linear``, ``nonlinear``).
+        popsize : int, optional
+            Default: 16, or 24 above 12 dimensions.
         """
         pop = int(popsize or (24 if n_flc > 12 else 16))
         gen_time = _generation_time(runs, steps_linear, steps_nonlinear)
@@ -152,7 +152,7 @@ class SearchPlan:
         return cls(**out)
 
     def estimate(self, *, runs: int, steps_linear: int, steps_nonlinear: int, n_pd: int, n_flc: int,
-                 against=MODELS, picks: tuple = (24, 3)) -> float:
+                 picks: tuple, against=MODELS) -> float:
         """Estimated seconds of the plan under :data:`COST_MODEL` (arguments as :meth:`from_budget`'s)."""
         gen_time = _generation_time(runs, steps_linear, steps_nonlinear)
         total = _verification_time(gen_time, self.finalists, picks)
