@@ -13,8 +13,9 @@ from twsbr.cli.model import add_robot_options, robot_from_args
 from twsbr.errors import ParameterError
 from twsbr.files import atomic_write_bytes
 from twsbr.plant.baselines import BASELINES, make_baseline
+from twsbr.plant.control import ControllerBank
 from twsbr.plant.scenario import Scenario
-from twsbr.plant.simulate import ControllerBank, simulate
+from twsbr.plant.simulate import simulate
 
 __all__ = ["HELP", "add_arguments", "run", "INTERPRETATION", "verdict"]
 

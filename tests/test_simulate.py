@@ -10,12 +10,12 @@ from twsbr.errors import ParameterError
 from twsbr.plant import RobotParams, accelerations, motor_torque, state_derivative
 from twsbr.plant.baselines import LQR, PDWheel
 from twsbr.plant.batch import param_arrays
-from twsbr.plant.control import Controller
+from twsbr.plant.control import Controller, ControllerBank
 from twsbr.plant.metrics import tilt_metrics
 from twsbr.plant.result import FLAG_FALLEN, FLAG_SATURATED, SimResult
 from twsbr.plant.scenario import Scenario, push_from_impulse
 from twsbr.plant.sensors import GYRO_LSB_PER_RAD_S, SensorConfig, encoder_counts, imu_raw
-from twsbr.plant.simulate import ControllerBank, Simulator, simulate
+from twsbr.plant.simulate import Simulator, simulate
 
 QUIET = SensorConfig().noiseless()
 

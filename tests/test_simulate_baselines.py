@@ -6,9 +6,9 @@ import pytest
 from twsbr.errors import ParameterError
 from twsbr.plant import RobotParams, linearize
 from twsbr.plant.baselines import PID, LQR, LeadLag, PDWheel, lqr_gain, make_baseline, tustin
-from twsbr.plant.control import Measurements
+from twsbr.plant.control import ControllerBank, Measurements
 from twsbr.plant.scenario import Scenario
-from twsbr.plant.simulate import ControllerBank, simulate
+from twsbr.plant.simulate import simulate
 
 
 def _prbs(n, amplitude, seed, hold=4):

@@ -26,9 +26,10 @@ import numpy as np
 from twsbr.fuzzy.controllers import FuzzyController, LutController
 from twsbr.fuzzy.presets import preset
 from twsbr.plant.baselines import LQR, make_baseline
+from twsbr.plant.control import ControllerBank
 from twsbr.plant.metrics import tilt_metrics
 from twsbr.plant.scenario import Scenario as PlantScenario
-from twsbr.plant.simulate import ControllerBank, simulate
+from twsbr.plant.simulate import simulate
 from twsbr.tuning.population import PDBank
 
 __all__ = ["Comparison", "compare", "CONTROLLERS", "CONDITIONS", "recovery_limit", "REPORTED_METRICS"]

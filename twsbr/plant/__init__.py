@@ -6,7 +6,7 @@ the physics is made once, here.
 """
 
 from twsbr.plant.actuator import PWM_MAX, effective_pwm, motor_torque, quantize_pwm
-from twsbr.plant.control import Controller, Measurements
+from twsbr.plant.control import Controller, ControllerBank, Measurements
 from twsbr.plant.dynamics import accelerations, mechanical_energy, state_derivative
 from twsbr.plant.linear import STATE_NAMES, LinearModel, c2d_zoh, linearize
 from twsbr.plant.params import PARAM_UNITS, RobotParams, load_robot, save_robot
@@ -22,6 +22,7 @@ __all__ = [
     "STATE_NAMES",
     "ComplementaryFilter",
     "Controller",
+    "ControllerBank",
     "LinearModel",
     "Measurements",
     "RobotParams",

@@ -12,10 +12,13 @@ a :class:`Controller`, vectorized over a batch of independent loops.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Sequence
 
 import numpy as np
 
-__all__ = ["Measurements", "Controller"]
+from twsbr.errors import ParameterError
+
+__all__ = ["Measurements", "Controller", "ControllerBank"]
 
 
 @dataclass(frozen=True)
@@ -80,3 +83,45 @@ class Controller:
             PWM command [counts]; the actuator rounds it and saturates it to +/-255.
         """
         raise NotImplementedError
+
+
+class ControllerBank(Controller):
+    """Several controllers side by side, each driving a contiguous block of the batch.
+
+    Parameters
+    ----------
+    controllers : sequence of Controller
+    sizes : sequence of int, optional
+        Batch elements per controller; default: the batch split as evenly as
+        possible (``numpy.array_split``) when :meth:`reset` is called.
+    """
+
+    def __init__(self, controllers: Sequence[Controller], sizes: Sequence[int] | None = None):
+        self.controllers = list(controllers)
+        self.sizes = None if sizes is None else [int(s) for s in sizes]
+
+    def reset(self, batch: int) -> None:
+        n = len(self.controllers)
+        if n == 0:
+            raise ParameterError("a controller bank needs at least one controller")
+        if self.sizes is None:
+            sizes = [len(a) for a in np.array_split(np.arange(batch), n)]
+        else:
+            sizes = self.sizes
+            if len(sizes) != n or sum(sizes) != batch or min(sizes) < 1:
+                raise ParameterError(f"controller block sizes {sizes} do not split a batch of {batch}")
+        bounds = np.cumsum([0] + sizes)
+        self._slices = [slice(int(a), int(b)) for a, b in zip(bounds[:-1], bounds[1:])]
+        for ctrl, sl in zip(self.controllers, self._slices):
+            ctrl.reset(sl.stop - sl.start)
+        self._out = np.zeros(batch)
+
+    def step(self, meas: Measurements) -> np.ndarray:
+        out = np.empty_like(self._out)
+        for ctrl, sl in zip(self.controllers, self._slices):
+            part = Measurements(
+                theta=meas.theta[sl], omega=meas.omega[sl], speed=meas.speed[sl], x=meas.x[sl],
+                accel_raw=meas.accel_raw[sl], gyro_raw=meas.gyro_raw[sl], enc=meas.enc[sl], dt=meas.dt,
+            )
+            out[sl] = ctrl.step(part)
+        return out

@@ -8,10 +8,11 @@ import numpy as np
 import pandas as pd
 
 from twsbr.errors import ParameterError
+from twsbr.plant.control import Measurements
 from twsbr.plant.params import RobotParams
 from twsbr.plant.scenario import Scenario
 
-__all__ = ["SimResult", "FLAG_STREAMING", "FLAG_EXCITING", "FLAG_FALLEN", "FLAG_MOTOR_CUT", "FLAG_SATURATED"]
+__all__ = ["SimResult", "TickOutput", "FLAG_STREAMING", "FLAG_EXCITING", "FLAG_FALLEN", "FLAG_MOTOR_CUT", "FLAG_SATURATED"]
 
 #: Status bits of the ``flags`` log column (docs/protocol.md, TELEMETRY).
 FLAG_STREAMING = 0x01
@@ -220,3 +221,41 @@ class SimResult:
             scenarios=tuple(Scenario.from_dict(s) for s in d["scenarios"]),
             rate=float(d["rate"]),
         )
+
+
+@dataclass(frozen=True)
+class TickOutput:
+    """What one tick of :class:`Simulator` produced, for a batch of ``B``.
+
+    Attributes
+    ----------
+    t : float
+        Time of the tick (the sampling instant) [s].
+    k : int
+        Tick index.
+    meas : Measurements
+        Measurements the controller saw at ``t``.
+    u : ndarray of int64, shape (B,)
+        Applied PWM command, held until the next tick [counts].
+    r : ndarray, shape (B,)
+        Excitation component added to the controller output [counts] (0 when stopped).
+    command : ndarray, shape (B,)
+        Controller output plus excitation before rounding and saturation [counts].
+    saturated : ndarray of bool, shape (B,)
+        Whether the applied command is at the +/-255 limit (clipped here, or
+        already by the controller).
+    state : ndarray, shape (B, 4)
+        True state ``[x, theta, v, omega]`` at ``t``.
+    fell : ndarray of bool, shape (B,)
+        Whether the element has fallen (at or before ``t``).
+    """
+
+    t: float
+    k: int
+    meas: Measurements
+    u: np.ndarray
+    r: np.ndarray
+    command: np.ndarray
+    saturated: np.ndarray
+    state: np.ndarray
+    fell: np.ndarray

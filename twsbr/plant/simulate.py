@@ -56,7 +56,6 @@ numba is not used.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 from typing import Sequence
 
 import numpy as np
@@ -67,7 +66,7 @@ from twsbr.plant.batch import broadcast_params
 from twsbr.plant.control import Controller, Measurements
 from twsbr.plant.dynamics import COULOMB_EPS
 from twsbr.plant.params import RobotParams
-from twsbr.plant.result import SimResult
+from twsbr.plant.result import SimResult, TickOutput
 from twsbr.plant.scenario import Scenario, broadcast_scenarios
 from twsbr.plant.sensors import (
     ACCEL_LSB_PER_G,
@@ -77,7 +76,7 @@ from twsbr.plant.sensors import (
     SensorConfig,
 )
 
-__all__ = ["FALL_ANGLE", "ControllerBank", "Simulator", "TickOutput", "simulate"]
+__all__ = ["FALL_ANGLE", "Simulator", "simulate"]
 
 #: Tilt beyond which a robot counts as fallen [rad] (45 deg).
 FALL_ANGLE = math.pi / 4
@@ -86,86 +85,6 @@ _NOISE_BLOCK = 256  # ticks of noise generated per robot at a time
 _NOISE_CHUNK = 64  # robots per chunk of the noise transposition (fits in cache)
 _TWO_PI = 2.0 * math.pi
 _PWM_MAX_F = float(PWM_MAX)
-
-
-class ControllerBank(Controller):
-    """Several controllers side by side, each driving a contiguous block of the batch.
-
-    Parameters
-    ----------
-    controllers : sequence of Controller
-    sizes : sequence of int, optional
-        Batch elements per controller; default: the batch split as evenly as
-        possible (``numpy.array_split``) when :meth:`reset` is called.
-    """
-
-    def __init__(self, controllers: Sequence[Controller], sizes: Sequence[int] | None = None):
-        self.controllers = list(controllers)
-        self.sizes = None if sizes is None else [int(s) for s in sizes]
-
-    def reset(self, batch: int) -> None:
-        n = len(self.controllers)
-        if n == 0:
-            raise ParameterError("a controller bank needs at least one controller")
-        if self.sizes is None:
-            sizes = [len(a) for a in np.array_split(np.arange(batch), n)]
-        else:
-            sizes = self.sizes
-            if len(sizes) != n or sum(sizes) != batch or min(sizes) < 1:
-                raise ParameterError(f"controller block sizes {sizes} do not split a batch of {batch}")
-        bounds = np.cumsum([0] + sizes)
-        self._slices = [slice(int(a), int(b)) for a, b in zip(bounds[:-1], bounds[1:])]
-        for ctrl, sl in zip(self.controllers, self._slices):
-            ctrl.reset(sl.stop - sl.start)
-        self._out = np.zeros(batch)
-
-    def step(self, meas: Measurements) -> np.ndarray:
-        out = np.empty_like(self._out)
-        for ctrl, sl in zip(self.controllers, self._slices):
-            part = Measurements(
-                theta=meas.theta[sl], omega=meas.omega[sl], speed=meas.speed[sl], x=meas.x[sl],
-                accel_raw=meas.accel_raw[sl], gyro_raw=meas.gyro_raw[sl], enc=meas.enc[sl], dt=meas.dt,
-            )
-            out[sl] = ctrl.step(part)
-        return out
-
-
-@dataclass(frozen=True)
-class TickOutput:
-    """What one tick of :class:`Simulator` produced, for a batch of ``B``.
-
-    Attributes
-    ----------
-    t : float
-        Time of the tick (the sampling instant) [s].
-    k : int
-        Tick index.
-    meas : Measurements
-        Measurements the controller saw at ``t``.
-    u : ndarray of int64, shape (B,)
-        Applied PWM command, held until the next tick [counts].
-    r : ndarray, shape (B,)
-        Excitation component added to the controller output [counts] (0 when stopped).
-    command : ndarray, shape (B,)
-        Controller output plus excitation before rounding and saturation [counts].
-    saturated : ndarray of bool, shape (B,)
-        Whether the applied command is at the +/-255 limit (clipped here, or
-        already by the controller).
-    state : ndarray, shape (B, 4)
-        True state ``[x, theta, v, omega]`` at ``t``.
-    fell : ndarray of bool, shape (B,)
-        Whether the element has fallen (at or before ``t``).
-    """
-
-    t: float
-    k: int
-    meas: Measurements
-    u: np.ndarray
-    r: np.ndarray
-    command: np.ndarray
-    saturated: np.ndarray
-    state: np.ndarray
-    fell: np.ndarray
 
 
 def _batch_size(params, scenario, excitation, batch) -> int:
