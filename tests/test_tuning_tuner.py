@@ -12,7 +12,8 @@ from twsbr.fuzzy.description import load_controller, save_controller
 from twsbr.plant import RobotParams
 from twsbr.tuning.modelfile import TuningModel, save_model
 from twsbr.tuning.plan import split_refinement
-from twsbr.tuning.tuner import COST_MODEL, FlcTuner, SearchPlan, TuneResult, parse_budget
+from twsbr.tuning.results import TuneResult
+from twsbr.tuning.tuner import COST_MODEL, FlcTuner, SearchPlan, parse_budget
 
 SMALL = SearchPlan(popsize=6, pd_linear=2, pd_nonlinear=1, pd_polish=1, refine=2, finalists=2)
 OPTS = dict(start="sugeno7x7", robust="mass=+50%,ci=1", scenarios="tilt=0.1,tilt=0.2", horizon=1.5, plan=SMALL)
@@ -55,6 +56,23 @@ def test_result_contents_and_round_trip(small_result):
     back = TuneResult.from_dict(d)
     assert back.to_dict() == r.to_dict()
     assert len(r.ensemble) == 3 and len(r.scenarios) == 2
+
+
+def test_rescore_gives_back_the_reported_costs_and_pairs_fresh_sets(model, small_result):
+    r, tuner = small_result, FlcTuner(seed=3, **OPTS)
+    own = tuner.rescore(model, [r, r.pd, r.program], noise_seed=3)
+    # The tuning seed's noise is the noise the reported costs were taken on.
+    assert own.shape == (1, 3)
+    assert own[0, 0] == r.cost and own[0, 2] == r.cost and own[0, 1] == r.pd.cost
+    fresh = tuner.rescore(model, [r.pd, r], noise_seed=101, sets=2)
+    assert fresh.shape == (2, 2) and np.all(np.isfinite(fresh)) and np.all(fresh < 1000)
+    assert fresh[0, 1] != r.cost and fresh[0, 0] != fresh[1, 0]  # other noise, independent sets
+    # Set k is seed noise_seed + k, whatever else is scored with it.
+    assert tuner.rescore(model, [r], noise_seed=102)[0, 0] == fresh[1, 1]
+    with pytest.raises(ParameterError, match="sets"):
+        tuner.rescore(model, [r], noise_seed=101, sets=0)
+    with pytest.raises(ParameterError, match="rescore takes"):
+        tuner.rescore(model, [r.flc], noise_seed=101)
 
 
 def test_fit_refines_the_pd_as_fit_pd_does_then_the_flc(model):

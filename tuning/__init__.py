@@ -17,7 +17,8 @@ from twsbr.tuning.ensemble import Ensemble, RobustSpec, build_ensemble, parse_ro
 from twsbr.tuning.modelfile import TuningModel, load_model, save_model
 from twsbr.tuning.report import write_report
 from twsbr.tuning.scenarios import Scenario, parse_scenarios
-from twsbr.tuning.tuner import FlcTuner, SearchPlan, StageResult, TuneResult
+from twsbr.tuning.results import StageResult, TuneResult
+from twsbr.tuning.tuner import FlcTuner, SearchPlan
 
 __all__ = [
     "Comparison",

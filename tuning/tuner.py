@@ -67,7 +67,7 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -88,12 +88,12 @@ from twsbr.tuning.plan import COMPILE_SECONDS, COST_MODEL, SearchPlan, _generati
 from twsbr.tuning.optimizers import Generation, StopSearch, compass_polish, make_optimizer, unique_rows
 from twsbr.tuning.problem import MODELS, TuningProblem
 from twsbr.tuning.refine import FLC_REFINE_SIGMA, refine
-from twsbr.tuning.scenarios import Scenario, parse_scenarios
+from twsbr.tuning.results import StageResult, TuneResult
+from twsbr.tuning.scenarios import parse_scenarios
 from twsbr.tuning.space import TUNE_GROUPS, FlcSpace, PdSpace
 from twsbr.tuning.verify import ProgramSpace, Verifier
 
-__all__ = ["COMPILE_SECONDS", "COST_MODEL", "SearchPlan", "StageResult", "TuneResult", "FlcTuner", "parse_budget",
-           "resolve_start"]
+__all__ = ["COMPILE_SECONDS", "COST_MODEL", "SearchPlan", "FlcTuner", "parse_budget", "resolve_start"]
 
 
 def resolve_start(start) -> ControllerDescription:
@@ -106,164 +106,6 @@ def resolve_start(start) -> ControllerDescription:
     if not path.exists():
         raise ParameterError(f"--start {start!r}: not a preset ({', '.join(PRESETS)}) nor an existing file")
     return load_controller(path)
-
-
-@dataclass(frozen=True)
-class StageResult:
-    """Outcome of one search stage (``pd`` or ``flc``).
-
-    Attributes
-    ----------
-    name : str
-    x : tuple of float
-        Best point (unit box).
-    cost : float
-        Its reported cost (:mod:`twsbr.tuning.verify`): the search-horizon
-        ensemble cost and the nominal plant's 30 s settle term on held-out
-        sensor noise, plus the hard constraints over 30 s runs;
-        ``cost = search_cost + verify_constraint + w_band * verify_band``.
-    parameters : dict
-        Named parameters of the best point.
-    evaluations : int
-    history : tuple of Generation
-    search_cost : float
-        The held-out mean of the ensemble cost over the search horizon.
-    verify_band : float
-        The held-out mean of the nominal plant's settle term over the
-        verification horizon, from the 0.1 rad target tilt.
-    verify_constraint : float
-        The hard constraints' penalties over the verification horizon, on the
-        search's noise (0: every robot of the ensemble stays up within the
-        saturation bound).
-    arithmetic : str
-        How ``cost`` was scored: ``"fixed"`` (the firmware's fixed-point table
-        arithmetic on the compiled table) or ``"float"`` (the PD's own float
-        controller).
-    fixed_cost : float
-        PD only: the same cost of the PD's exact FLC equivalent
-        (:func:`twsbr.tuning.pdequiv.pd_equivalent`), compiled and run in the
-        firmware's fixed-point arithmetic like the tuned FLC (NaN if not scored).
-    tuning_cost : float
-        The search's own score of the point (its noise realisation, search
-        horizon; optimistic: the point was chosen on it).
-    """
-
-    name: str
-    x: tuple
-    cost: float
-    parameters: dict
-    evaluations: int
-    history: tuple = ()
-    search_cost: float = float("nan")
-    verify_band: float = float("nan")
-    verify_constraint: float = float("nan")
-    arithmetic: str = "float"
-    fixed_cost: float = float("nan")
-    tuning_cost: float = float("nan")
-
-    def to_dict(self) -> dict:
-        return {"name": self.name, "x": list(self.x), "cost": self.cost, "parameters": self.parameters,
-                "evaluations": self.evaluations, "history": [g.to_dict() for g in self.history],
-                "search_cost": self.search_cost, "verify_band": self.verify_band,
-                "verify_constraint": self.verify_constraint, "arithmetic": self.arithmetic,
-                "fixed_cost": self.fixed_cost, "tuning_cost": self.tuning_cost}
-
-    @classmethod
-    def from_dict(cls, d: dict) -> "StageResult":
-        return cls(name=d["name"], x=tuple(d["x"]), cost=float(d["cost"]), parameters=dict(d["parameters"]),
-                   evaluations=int(d["evaluations"]),
-                   history=tuple(Generation.from_dict(g) for g in d.get("history", ())),
-                   search_cost=float(d.get("search_cost", float("nan"))),
-                   verify_band=float(d.get("verify_band", float("nan"))),
-                   verify_constraint=_float(d.get("verify_constraint")),
-                   arithmetic=str(d.get("arithmetic", "float")),
-                   fixed_cost=_float(d.get("fixed_cost")), tuning_cost=_float(d.get("tuning_cost")))
-
-
-@dataclass(frozen=True)
-class TuneResult:
-    """What :meth:`FlcTuner.fit` found.
-
-    Attributes
-    ----------
-    controller : ControllerDescription
-        The tuned fuzzy controller.
-    cost : float
-        Its reported cost (:mod:`twsbr.tuning.verify`) in the firmware's fixed-point
-        arithmetic with the compiled table (``flc.search_cost + flc.verify_constraint
-        + w_band * flc.verify_band``).
-    start_cost : float
-        The start controller's reported cost (fixed-point, candidate table).
-    program : FixedPointProgram
-        The firmware program (compiled table and integer constants).
-    lut_report : dict
-        The table compiler's report.
-    pd : StageResult
-        The best PD (same optimizer, cost, ensemble, scenarios): the global
-        search's, refined for the PD part of the refinement, chosen on held-out
-        noise; the FLC part started from it.
-    flc : StageResult
-    finalists : tuple of dict
-        The finalists compiled, in the order tried (the PD equivalent last): their
-        search-noise rank key, held-out candidate-table cost, and held-out
-        compiled-table cost with its terms.
-    ensemble : Ensemble
-    scenarios : tuple of Scenario
-    cost_spec : CostSpec
-    plan : SearchPlan
-    options : dict
-        The tuner's options (JSON-ready).
-    truncated : bool
-        The safety deadline ended a search early (not reproducible).
-    seconds : float
-        Wall time (informative; not part of any output file).
-    """
-
-    controller: ControllerDescription
-    cost: float
-    start_cost: float
-    program: FixedPointProgram
-    lut_report: dict
-    pd: StageResult
-    flc: StageResult
-    finalists: tuple
-    ensemble: Ensemble
-    scenarios: tuple
-    cost_spec: CostSpec
-    plan: SearchPlan
-    options: dict
-    truncated: bool = False
-    seconds: float = field(default=0.0, compare=False)
-
-    @property
-    def history(self) -> tuple:
-        """Convergence history of both stages (PD first)."""
-        return tuple(self.pd.history) + tuple(self.flc.history)
-
-    def to_dict(self) -> dict:
-        return {
-            "controller": self.controller.to_dict(), "cost": self.cost, "start_cost": self.start_cost,
-            "program": self.program.to_dict(), "lut_report": self.lut_report,
-            "pd": self.pd.to_dict(), "flc": self.flc.to_dict(),
-            "finalists": list(self.finalists), "ensemble": self.ensemble.to_dict(),
-            "scenarios": [s.to_dict() for s in self.scenarios], "cost_spec": self.cost_spec.to_dict(),
-            "plan": self.plan.to_dict(), "options": self.options, "truncated": self.truncated,
-            "seconds": self.seconds,
-        }
-
-    @classmethod
-    def from_dict(cls, d: dict) -> "TuneResult":
-        return cls(
-            controller=ControllerDescription.from_dict(d["controller"]), cost=float(d["cost"]),
-            start_cost=float(d["start_cost"]), program=FixedPointProgram.from_dict(d["program"]),
-            lut_report=dict(d["lut_report"]),
-            pd=StageResult.from_dict(d["pd"]), flc=StageResult.from_dict(d["flc"]),
-            finalists=tuple(d["finalists"]), ensemble=Ensemble.from_dict(d["ensemble"]),
-            scenarios=tuple(Scenario.from_dict(s) for s in d["scenarios"]),
-            cost_spec=CostSpec.from_dict(d["cost_spec"]), plan=SearchPlan.from_dict(d["plan"]),
-            options=dict(d["options"]), truncated=bool(d.get("truncated", False)),
-            seconds=float(d.get("seconds", 0.0)),
-        )
 
 
 @dataclass(frozen=True)
@@ -467,6 +309,65 @@ class FlcTuner:
                            stage.evaluations, stage.history, search_cost=held["search"],
                            verify_band=held["settle"], verify_constraint=held["constraint"], arithmetic="float",
                            fixed_cost=fixed, tuning_cost=stage.cost)
+
+    def rescore(self, model, controllers, *, noise_seed: int, sets: int = 1) -> np.ndarray:
+        """The reported cost of tuned controllers again, on noise that chose none of them.
+
+        The reported cost of :meth:`fit` and :meth:`fit_pd` is taken on the
+        held-out noise that also picked each result among its candidates, so it
+        flatters the result picked among more of them (:mod:`twsbr.tuning.verify`).
+        This takes the same cost (this tuner's ensemble, scenarios and
+        options) on the noise of tuning seeds ``noise_seed .. noise_seed +
+        sets - 1``, one independent set each, paired: every controller sees
+        the same noise.
+
+        Parameters
+        ----------
+        model : TuningModel, RobotParams or path to a ``twsbr.model`` file
+            The model the controllers were tuned for.
+        controllers : sequence
+            :class:`TuneResult` (its compiled table, fixed point), a PD
+            :class:`StageResult` (``result.pd`` or :meth:`fit_pd`'s; its float
+            controller) or a :class:`~twsbr.fuzzy.fixed_point.FixedPointProgram`.
+        noise_seed : int
+            Seed of the first set. This tuner's own ``seed`` gives back the
+            reported costs (``result.cost``, ``result.pd.cost``); fresh noise
+            needs seeds that are not a tuning seed of the controllers.
+        sets : int
+            Independent noise sets (each ``verify_noise`` realisations).
+
+        Returns
+        -------
+        ndarray, shape (sets, len(controllers))
+            The reported cost of every controller on every set.
+        """
+        sets, noise_seed = int(sets), int(noise_seed)
+        if not 1 <= sets <= 64:
+            raise ParameterError(f"rescore: sets must be 1-64, got {sets}")
+        st = self._setup(model)
+        programs, pds, where = [], [], []
+        for c in controllers:
+            if isinstance(c, (TuneResult, FixedPointProgram)):
+                programs.append(c.program if isinstance(c, TuneResult) else c)
+                where.append((0, len(programs) - 1))
+            elif isinstance(c, StageResult) and c.name == "pd" and len(c.x) == st.pd_space.n:
+                pds.append(np.asarray(c.x, dtype=float))
+                where.append((1, len(pds) - 1))
+            else:
+                raise ParameterError(f"rescore takes TuneResult, a PD StageResult or FixedPointProgram, got {c!r:.60}")
+        executor, own_pool = self._executor()
+        out = np.empty((sets, len(where)))
+        try:
+            for k in range(sets):
+                verifier = self._verifier({**st.common, "seed": noise_seed + k}, executor)
+                costs = (verifier.score(ProgramSpace(programs), np.arange(len(programs), dtype=float)[:, None]).cost
+                         if programs else None,
+                         verifier.score(st.pd_space, np.vstack(pds)).cost if pds else None)
+                out[k] = [costs[kind][i] for kind, i in where]
+        finally:
+            if own_pool is not None:
+                own_pool.shutdown()
+        return out
 
     def _setup(self, model) -> "_Setup":
         """The options and the model turned into what :meth:`fit` and :meth:`fit_pd` share."""
@@ -747,9 +648,4 @@ def _plain(obj):
     if isinstance(obj, np.bool_):
         return bool(obj)
     return obj
-
-
-def _float(v) -> float:
-    """``v`` as a float; None (a non-finite value in JSON) as NaN."""
-    return float("nan") if v is None else float(v)
 
