@@ -6,10 +6,11 @@ PD and the FLC's finalists, so each is the lowest of several estimates on
 that noise (a selection bias). This script tunes both as
 ``targets_over_seeds.py`` does and scores the two results again, with the
 same reported cost, on ``--sets`` independent noise sets that neither search
-nor selection saw (tuning seeds 10001, 10002, ... give their held-out
-seeds). It prints the reported costs and the fresh ones (mean over the sets)
-of the FLC (compiled table, fixed point) and of the PD (float and as its
-exact FLC in fixed point).
+nor selection saw (``FlcTuner.rescore`` with tuning seeds 10001, 10002,
+..., as ``tests/test_tuning_targets.py`` does). It prints the reported
+costs and the fresh ones (mean over the sets) of the FLC (compiled table,
+fixed point) and of the PD (float and as its exact FLC in fixed point), and
+the FLC's minus the float PD's on each set.
 
     python benchmarks/experiments/fresh_report.py [--datasets prbs,validation] [--seeds 1,2] [--sets 2]
 """
@@ -20,30 +21,22 @@ import multiprocessing
 
 
 def _pair(job):
-    import numpy as np
-
     from identified import identified_model
     from twsbr.tuning import FlcTuner
     from twsbr.tuning.final import compile_program
     from twsbr.tuning.pdequiv import pd_equivalent
-    from twsbr.tuning.verify import ProgramSpace
+    from twsbr.tuning.tuner import resolve_start
 
     name, seed, budget, sets = job
     model = identified_model(name)
     tuner = FlcTuner(budget=budget, seed=seed)
     flc = tuner.fit(model)
     pd = tuner.fit_pd(model)
-    st = tuner._setup(model)
-    pd_program, _ = compile_program(pd_equivalent(pd.parameters, st.start))
-    one = np.zeros((1, 1))
-    fresh = {"flc": [], "pd": [], "pd_fixed": []}
-    for k in range(sets):
-        verifier = tuner._verifier({**st.common, "seed": 10001 + k}, None)
-        fresh["flc"].append(float(verifier.score(ProgramSpace([flc.program]), one).cost[0]))
-        fresh["pd"].append(float(verifier.score(st.pd_space, np.asarray(pd.x)[None]).cost[0]))
-        fresh["pd_fixed"].append(float(verifier.score(ProgramSpace([pd_program]), one).cost[0]))
+    pd_program, _ = compile_program(pd_equivalent(pd.parameters, resolve_start(tuner.start)))
+    fresh = tuner.rescore(model, [flc, pd, pd_program], noise_seed=10001, sets=sets)
     return {"name": name, "seed": seed, "flc": flc.cost, "pd": pd.cost, "pd_fixed": pd.fixed_cost,
-            **{f"fresh_{k}": float(np.mean(v)) for k, v in fresh.items()}}
+            **{f"fresh_{k}": float(v) for k, v in zip(("flc", "pd", "pd_fixed"), fresh.mean(axis=0))},
+            "set_diffs": (fresh[:, 0] - fresh[:, 1]).tolist()}
 
 
 def main():
@@ -57,13 +50,15 @@ def main():
     args = ap.parse_args()
     jobs = [(n, int(s), args.budget, args.sets) for s in args.seeds.split(",") for n in args.datasets.split(",")]
     held = {"reported": 0, "fresh": 0}
-    print(f"{'dataset':<11} {'seed':>4}  reported FLC / PD / PD fixed   fresh FLC / PD / PD fixed")
+    print(f"{'dataset':<11} {'seed':>4}  reported FLC / PD / PD fixed   fresh FLC / PD / PD fixed   "
+          "FLC - PD per set")
     with cf.ProcessPoolExecutor(max_workers=2, mp_context=multiprocessing.get_context("forkserver")) as pool:
         for o in pool.map(_pair, jobs):
             held["reported"] += o["flc"] <= o["pd"]
             held["fresh"] += o["fresh_flc"] <= o["fresh_pd"]
             print(f"{o['name']:<11} {o['seed']:>4}  {o['flc']:.4f} / {o['pd']:.4f} / {o['pd_fixed']:.4f}    "
-                  f"{o['fresh_flc']:.4f} / {o['fresh_pd']:.4f} / {o['fresh_pd_fixed']:.4f}", flush=True)
+                  f"{o['fresh_flc']:.4f} / {o['fresh_pd']:.4f} / {o['fresh_pd_fixed']:.4f}   "
+                  + " ".join(f"{d:+.4f}" for d in o["set_diffs"]), flush=True)
     print(f"FLC no higher than the float PD: {held['reported']} of {len(jobs)} reported, "
           f"{held['fresh']} of {len(jobs)} on fresh noise")
 
