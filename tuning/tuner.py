@@ -41,7 +41,10 @@ The search, for a budget of ``T`` seconds (see :class:`SearchPlan`):
    the result. The best PD's reported cost is scored the same way.
 
 :meth:`FlcTuner.fit_pd` (the PD baseline at equal budget) is the same search
-with the whole refinement in the PD space.
+with the whole refinement in the PD space. :meth:`FlcTuner.rescore` takes
+the reported cost of tuned controllers again on noise that picked none of
+them: each reported cost flatters its own result, and the baseline's more
+(it is picked among more candidates).
 
 The linear phase runs the floating-point controller on exact tables; the
 refinement runs the firmware's fixed-point arithmetic
