@@ -13,27 +13,42 @@ fixed point) and of the PD (float and as its exact FLC in fixed point), and
 the FLC's minus the float PD's on each set.
 
     python benchmarks/experiments/fresh_report.py [--datasets prbs,validation] [--seeds 1,2] [--sets 2]
+        [--tuner-options '{"pd_refine_share": 0.25}'] [--no-baseline]
+
+``--no-baseline`` tunes and re-scores the FLC only (its PD columns are NaN):
+for options of the FLC part, which do not change ``fit_pd``'s result.
 """
 
 import argparse
 import concurrent.futures as cf
+import json
 import multiprocessing
 
 
 def _pair(job):
+    import math
+    from types import SimpleNamespace
+
+    import numpy as np
+
     from identified import identified_model
     from twsbr.tuning import FlcTuner
     from twsbr.tuning.final import compile_program
     from twsbr.tuning.pdequiv import pd_equivalent
     from twsbr.tuning.tuner import resolve_start
 
-    name, seed, budget, sets = job
+    name, seed, budget, sets, options, baseline = job
     model = identified_model(name)
-    tuner = FlcTuner(budget=budget, seed=seed)
+    tuner = FlcTuner(budget=budget, seed=seed, **options)
     flc = tuner.fit(model)
-    pd = tuner.fit_pd(model)
-    pd_program, _ = compile_program(pd_equivalent(pd.parameters, resolve_start(tuner.start)))
-    fresh = tuner.rescore(model, [flc, pd, pd_program], noise_seed=10001, sets=sets)
+    if baseline:
+        pd = tuner.fit_pd(model)
+        pd_program, _ = compile_program(pd_equivalent(pd.parameters, resolve_start(tuner.start)))
+        fresh = tuner.rescore(model, [flc, pd, pd_program], noise_seed=10001, sets=sets)
+    else:
+        pd = SimpleNamespace(cost=math.nan, fixed_cost=math.nan)
+        fresh = np.pad(tuner.rescore(model, [flc], noise_seed=10001, sets=sets), ((0, 0), (0, 2)),
+                       constant_values=math.nan)
     return {"name": name, "seed": seed, "flc": flc.cost, "pd": pd.cost, "pd_fixed": pd.fixed_cost,
             **{f"fresh_{k}": float(v) for k, v in zip(("flc", "pd", "pd_fixed"), fresh.mean(axis=0))},
             "set_diffs": (fresh[:, 0] - fresh[:, 1]).tolist()}
@@ -47,8 +62,12 @@ def main():
     ap.add_argument("--seeds", default="1,2")
     ap.add_argument("--budget", default="60s")
     ap.add_argument("--sets", type=int, default=2, help="independent fresh noise sets (default 2)")
+    ap.add_argument("--tuner-options", default="{}", help="FlcTuner keyword arguments, as a JSON object")
+    ap.add_argument("--no-baseline", action="store_true", help="tune and re-score the FLC only")
     args = ap.parse_args()
-    jobs = [(n, int(s), args.budget, args.sets) for s in args.seeds.split(",") for n in args.datasets.split(",")]
+    options = json.loads(args.tuner_options)
+    jobs = [(n, int(s), args.budget, args.sets, options, not args.no_baseline)
+            for s in args.seeds.split(",") for n in args.datasets.split(",")]
     held = {"reported": 0, "fresh": 0}
     print(f"{'dataset':<11} {'seed':>4}  reported FLC / PD / PD fixed   fresh FLC / PD / PD fixed   "
           "FLC - PD per set")
