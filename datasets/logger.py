@@ -171,8 +171,9 @@ class SerialReader(threading.Thread):
                 frames = feed(data)
                 if frames:
                     put((time.time_ns(), frames))
-        except (serial.SerialException, OSError, TypeError, AttributeError) as exc:
-            # TypeError/AttributeError: pyserial after the fd was closed under it.
+        except (serial.SerialException, OSError, TypeError, AttributeError, ValueError) as exc:
+            # TypeError/AttributeError: pyserial after the fd was closed under it; ValueError: its
+            # socket:// handler's select() on the closed socket (fd -1).
             if not self._stop_event.is_set():
                 self.error = exc
         finally:
