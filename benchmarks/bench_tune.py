@@ -14,7 +14,12 @@ It also measures the generation time per model (one generation of P
 candidates, ``steps * (a + b * P * runs)`` seconds, fitted over P = 4..48) and
 prints it next to the tuner's fixed cost model (``COST_MODEL``).
 
-    python benchmarks/bench_tune.py [--budget 50s] [--compare-optimizers]
+    python benchmarks/bench_tune.py [--budget 50s] [--workers N] [--compare-optimizers]
+
+``--workers`` evaluates the generations on a process pool (``twsbr tune
+--workers``; default: one per core, as a user of the 2-core machine would
+run it; ``--workers 1``: one process). The plan, and so the result, does not
+depend on it.
 """
 
 from __future__ import annotations
@@ -79,6 +84,8 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--budget", default="50s")
     ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument("--workers", type=int, default=os.cpu_count() or 1,
+                    help="process-pool workers (default: one per core; 1: one process, no pool)")
     ap.add_argument("--compare-optimizers", action="store_true",
                     help="also run the same tune with CMA-ES and print both costs")
     args = ap.parse_args(argv)
@@ -95,11 +102,12 @@ def main(argv=None) -> int:
 
     for opt in (["de", "cmaes"] if args.compare_optimizers else ["de"]):
         t0 = time.perf_counter()
-        r = FlcTuner(budget=args.budget, seed=args.seed, optimizer=opt).fit(model)
+        r = FlcTuner(budget=args.budget, seed=args.seed, optimizer=opt, workers=args.workers).fit(model)
         wall = time.perf_counter() - t0
         runs = _runs(r)
         print(f"[{opt}] full tune (gains+mfs, {len(r.ensemble)} plants x {len(r.scenarios)} scenarios, "
-              f"{r.options['horizon']} s horizons, fixed-point table arithmetic): wall {wall:.1f} s "
+              f"{r.options['horizon']} s horizons, fixed-point table arithmetic, workers {args.workers}): "
+              f"wall {wall:.1f} s "
               f"(budget {r.options['budget_seconds']:.0f} s)")
         print(f"[{opt}] simulated runs: {runs} ({runs / wall:.0f} runs/s overall, "
               f"{runs / wall / peer:.2f} x the bare simulator peer)")
