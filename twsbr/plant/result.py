@@ -12,7 +12,8 @@ from twsbr.plant.control import Measurements
 from twsbr.plant.params import RobotParams
 from twsbr.plant.scenario import Scenario
 
-__all__ = ["SimResult", "TickOutput", "FLAG_STREAMING", "FLAG_EXCITING", "FLAG_FALLEN", "FLAG_MOTOR_CUT", "FLAG_SATURATED"]
+__all__ = ["SimResult", "TickOutput", "FLAG_STREAMING", "FLAG_EXCITING", "FLAG_FALLEN", "FLAG_MOTOR_CUT",
+           "FLAG_SATURATED"]
 
 #: Status bits of the ``flags`` log column (docs/protocol.md, TELEMETRY).
 FLAG_STREAMING = 0x01
@@ -225,7 +226,7 @@ class SimResult:
 
 @dataclass(frozen=True)
 class TickOutput:
-    """What one tick of :class:`Simulator` produced, for a batch of ``B``.
+    """What one tick of :class:`twsbr.plant.simulate.Simulator` produced, for a batch of ``B``.
 
     Attributes
     ----------
