@@ -70,9 +70,6 @@ def _pipeline(name: str) -> dict:
     from twsbr.plant.sensors import SensorConfig
     from twsbr.sysid.pipeline import identify
     from twsbr.tuning import FlcTuner, TuningModel
-    from twsbr.tuning.final import compile_program
-    from twsbr.tuning.pdequiv import pd_equivalent
-    from twsbr.tuning.tuner import resolve_start
 
     df, _ = bundled.load(name)
     truth, extra = load_robot(bundled.robot_file(name))
@@ -84,8 +81,8 @@ def _pipeline(name: str) -> dict:
     tuner = FlcTuner(budget=BUDGET, seed=1)
     result = tuner.fit(model)
     pd_full = tuner.fit_pd(model)
-    pd_full_program, _ = compile_program(pd_equivalent(pd_full.parameters, resolve_start(tuner.start)))
-    fresh = tuner.rescore(model, [result, pd_full, pd_full_program], noise_seed=FRESH_SEED, sets=FRESH_SETS)
+    fresh = tuner.rescore(model, [result, pd_full, tuner.pd_program(pd_full)], noise_seed=FRESH_SEED,
+                          sets=FRESH_SETS)
     return {
         "name": name,
         "cost": result.cost,

@@ -60,10 +60,11 @@ def test_result_contents_and_round_trip(small_result):
 
 def test_rescore_gives_back_the_reported_costs_and_pairs_fresh_sets(model, small_result):
     r, tuner = small_result, FlcTuner(seed=3, **OPTS)
-    own = tuner.rescore(model, [r, r.pd, r.program], noise_seed=3)
+    own = tuner.rescore(model, [r, r.pd, r.program, tuner.pd_program(r.pd)], noise_seed=3)
     # The tuning seed's noise is the noise the reported costs were taken on.
-    assert own.shape == (1, 3)
+    assert own.shape == (1, 4)
     assert own[0, 0] == r.cost and own[0, 2] == r.cost and own[0, 1] == r.pd.cost
+    assert own[0, 3] == r.pd.fixed_cost  # the PD as the firmware runs it
     fresh = tuner.rescore(model, [r.pd, r], noise_seed=101, sets=2)
     assert fresh.shape == (2, 2) and np.all(np.isfinite(fresh)) and np.all(fresh < 1000)
     assert fresh[0, 1] != r.cost and fresh[0, 0] != fresh[1, 0]  # other noise, independent sets

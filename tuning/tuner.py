@@ -304,7 +304,7 @@ class FlcTuner:
             stage, held = self._global_pd(st, verifier, executor,
                                           lambda p: (lambda X: evaluate(p, X, executor=executor)), lambda *a: None)
             stage, held = self._refined_pd(st, stage, held, verifier, executor, st.plan.refine)
-            fixed = self._pd_fixed_cost(stage.parameters, st.start, verifier)
+            fixed = self._pd_fixed_cost(stage.parameters, verifier)
         finally:
             if own_pool is not None:
                 own_pool.shutdown()
@@ -331,7 +331,8 @@ class FlcTuner:
         controllers : sequence
             :class:`TuneResult` (its compiled table, fixed point), a PD
             :class:`StageResult` (``result.pd`` or :meth:`fit_pd`'s; its float
-            controller) or a :class:`~twsbr.fuzzy.fixed_point.FixedPointProgram`.
+            controller) or a :class:`~twsbr.fuzzy.fixed_point.FixedPointProgram`
+            (e.g. :meth:`pd_program`: a PD in the firmware's arithmetic).
         noise_seed : int
             Seed of the first set. This tuner's own ``seed`` gives back the
             reported costs (``result.cost``, ``result.pd.cost``); fresh noise
@@ -443,10 +444,23 @@ class FlcTuner:
                      executor=executor)[0])
         return replace(stage, x=tuple(float(v) for v in x), cost=cost, parameters=space.parameters(x)), scores[i]
 
-    def _pd_fixed_cost(self, pd_params, start, verifier) -> float:
+    def pd_program(self, pd) -> FixedPointProgram:
+        """A PD as the firmware runs it: its exact FLC equivalent
+        (:func:`~twsbr.tuning.pdequiv.pd_equivalent` on this tuner's start controller), compiled
+        with this tuner's ``compiler``, as ``fixed_cost`` is scored.
+
+        Parameters
+        ----------
+        pd : StageResult or dict
+            A PD result (``result.pd`` or :meth:`fit_pd`'s) or its ``parameters``.
+        """
+        params = pd.parameters if isinstance(pd, StageResult) else pd
+        program, _ = (self.compiler or compile_program)(pd_equivalent(params, resolve_start(self.start)))
+        return program
+
+    def _pd_fixed_cost(self, pd_params, verifier) -> float:
         """The reported cost of the PD's exact FLC equivalent, compiled, in fixed point."""
-        program, _ = (self.compiler or compile_program)(pd_equivalent(pd_params, start))
-        return float(verifier.score(ProgramSpace([program]), np.zeros((1, 1))).cost[0])
+        return float(verifier.score(ProgramSpace([self.pd_program(pd_params)]), np.zeros((1, 1))).cost[0])
 
     def _verifier(self, common, executor) -> Verifier:
         return Verifier(common=common, horizon=self.horizon, verify_horizon=self.verify_horizon,

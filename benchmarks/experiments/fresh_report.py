@@ -33,9 +33,6 @@ def _pair(job):
 
     from identified import identified_model
     from twsbr.tuning import FlcTuner
-    from twsbr.tuning.final import compile_program
-    from twsbr.tuning.pdequiv import pd_equivalent
-    from twsbr.tuning.tuner import resolve_start
 
     name, seed, budget, sets, options, baseline = job
     model = identified_model(name)
@@ -43,8 +40,7 @@ def _pair(job):
     flc = tuner.fit(model)
     if baseline:
         pd = tuner.fit_pd(model)
-        pd_program, _ = compile_program(pd_equivalent(pd.parameters, resolve_start(tuner.start)))
-        fresh = tuner.rescore(model, [flc, pd, pd_program], noise_seed=10001, sets=sets)
+        fresh = tuner.rescore(model, [flc, pd, tuner.pd_program(pd)], noise_seed=10001, sets=sets)
     else:
         pd = SimpleNamespace(cost=math.nan, fixed_cost=math.nan)
         fresh = np.pad(tuner.rescore(model, [flc], noise_seed=10001, sets=sets), ((0, 0), (0, 2)),
